@@ -12,8 +12,35 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+from ctypes import byref
+
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.logging import addLoggerProxy
+
+_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+class MessageLog:
+    """Keeps an FMU's log messages so that an error can be reported in one line."""
+
+    def __init__(self, keep: int = 50):
+        self.messages: list[str] = []
+        self.keep = keep
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(self.callbacks))
+
+    def _log(self, env, instance, status, category, message) -> None:
+        label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
+        self.messages.append(f"[{label}] {message.decode(errors='replace')}")
+        del self.messages[:-self.keep]
+
+    def last(self) -> str:
+        return self.messages[-1] if self.messages else "(the FMU logged no message)"
 
 
 class FMUError(RuntimeError):
@@ -29,6 +56,7 @@ class Unit:
     slave: FMU2Slave
     vrs: dict[str, int]
     types: dict[str, str]
+    log: MessageLog
     _unzipped: str
 
     @classmethod
@@ -46,10 +74,11 @@ class Unit:
         slave = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
                           modelIdentifier=md.coSimulation.modelIdentifier,
                           instanceName=name or md.modelName)
-        slave.instantiate()
+        log = MessageLog()
+        slave.instantiate(callbacks=log.callbacks)
         vrs = {v.name: v.valueReference for v in md.modelVariables}
         types = {v.name: v.type for v in md.modelVariables}
-        return cls(name or md.modelName, path, slave, vrs, types, unzipped)
+        return cls(name or md.modelName, path, slave, vrs, types, log, unzipped)
 
     def vr(self, var: str) -> int:
         try:

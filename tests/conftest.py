@@ -1,0 +1,26 @@
+"""Shared fixtures: the five FMUs are built once per test session into a temp folder."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from models_fmu.build import MODELICA_DIR, build_all
+from models_fmu.explicit import make_explicit
+from models_fmu.frontend import load_model
+
+MODELS = ["Motor", "Balloon", "Phantom", "PhantomStiff", "Plant"]
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("fmus")
+    build_all(out, log=lambda m: None)
+    return out
+
+
+@pytest.fixture(scope="session")
+def explicit_models():
+    """The toolchain's explicit CasADi functions, for independent reference simulations."""
+    sources = sorted(MODELICA_DIR.glob("*.mo"))
+    return {name: make_explicit(load_model(name, sources)) for name in MODELS}
