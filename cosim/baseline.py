@@ -6,7 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .plain import Unit, run_coupled
+from .fmu import FMUInstance
+from .plain import run_coupled
 
 PHANTOM_BALLOON = [("Phantom", "icp", "Balloon", "icp"),
                    ("Balloon", "volume", "Phantom", "balloon_volume")]
@@ -43,8 +44,8 @@ def parked_plant(fmu_dir: Path, heart_rate: float, duration: float = 12.0, step:
                  phantom: str = "Phantom", position_mm: float = 0.63,
                  balloon_position: callable = None) -> dict[str, np.ndarray]:
     """Balloon + phantom with the piston held at position_mm (or balloon_position(t))."""
-    units = [Unit.load(fmu_dir / "Balloon.fmu", "Balloon"),
-             Unit.load(fmu_dir / f"{phantom}.fmu", "Phantom")]
+    units = [FMUInstance(fmu_dir / "Balloon.fmu", "Balloon"),
+             FMUInstance(fmu_dir / f"{phantom}.fmu", "Phantom")]
     pos = balloon_position or (lambda t: position_mm)
     try:
         return run_coupled(units, PHANTOM_BALLOON, duration, step,

@@ -1,4 +1,4 @@
-"""The icpwb command line."""
+"""The icpwb command line. Errors are one line (a traceback only with --debug)."""
 from __future__ import annotations
 
 import argparse
@@ -8,12 +8,14 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
-from models_fmu.build import CATALOG, DEFAULT_OUT, build_all
+from models_fmu.build import CATALOG, build_all
 from models_fmu.frontend import ModelError
 from models_fmu.inspect import check_fmu
 
-from .baseline import beat_stats, parked_plant
-from .plain import FMUError
+from .fmu import FMUError
+from .scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
+
+EXIT_FAILED, EXIT_INTERRUPTED = 1, 130
 
 
 def start_value(fmu: Path, name: str) -> float:
@@ -22,6 +24,100 @@ def start_value(fmu: Path, name: str) -> float:
         if v.name == name:
             return float(v.start)
     raise FMUError(f"{fmu.name}: no variable '{name}'")
+
+
+def _progress_bar(total: float, desc: str):
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(total, 3), desc=desc, unit="sim s", file=sys.stderr,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.0f}/{total:.0f} sim s "
+                          "[{elapsed}<{remaining}]", disable=None, leave=False)
+    state = {"last": 0.0}
+
+    def update(t: float) -> None:
+        bar.update(t - state["last"])
+        state["last"] = t
+
+    return bar, update
+
+
+def print_summary(s: dict) -> None:
+    cv = s.get("constraint_violations") or {}
+    timing = s.get("controller_timing_us") or {}
+    icp = s.get("icp") or {}
+    print(f"{s['scenario']}: {s['status']}  sim {s.get('sim_time_s', 0):.1f} s in "
+          f"{s.get('wall_time_s', 0):.2f} s wall ({(s.get('real_time_factor') or 0):.1f}x real time)")
+    if icp.get("beats"):
+        print(f"  ICP baseline: mean {icp['beat_mean_mmHg']:.3f} mmHg, peak-to-peak "
+              f"{icp['beat_amp_mmHg']:.3f} mmHg over {icp['beats']} beats")
+    if timing.get("n"):
+        print(f"  controller tick: p50 {timing['p50']:.1f} us, p99 {timing['p99']:.1f} us, "
+              f"max {timing['max']:.1f} us")
+    print("  constraint violations: " + ", ".join(f"{k} {'n/a' if v is None else v}"
+                                                  for k, v in cv.items()))
+    print(f"  run file: {s.get('run_file')}")
+
+
+def cmd_run(args) -> int:
+    from .runner import RunFailed, run_scenario, with_seed
+
+    loaded = load_scenario(args.scenario or DEFAULT_SCENARIO)
+    runs = loaded.expand()
+    if len(runs) > 1:
+        raise ScenarioError(f"{loaded.source}: has a sweep of {len(runs)} runs; use 'icpwb batch'")
+    loaded = with_seed(runs[0][1], args.seed)
+    bar, update = _progress_bar(loaded.scenario.duration, loaded.scenario.name)
+    try:
+        summary = run_scenario(loaded, Path(args.out) if args.out else None, progress=update)
+    except RunFailed as exc:
+        bar.close()
+        print_summary(exc.summary)
+        print(f"icpwb: error: {exc}", file=sys.stderr)
+        return EXIT_INTERRUPTED if exc.status == "interrupted" else EXIT_FAILED
+    bar.close()
+    print_summary(summary)
+    return 0
+
+
+def cmd_batch(args) -> int:
+    from .batch import plan, run_batch
+
+    items = plan([Path(p) for p in args.scenarios], Path(args.out) if args.out else None)
+    from tqdm import tqdm
+
+    bar = tqdm(total=len(items), desc="batch", unit="run", file=sys.stderr, disable=None)
+
+    def on_result(res):
+        bar.update(1)
+        if res.status not in ("complete", "skipped"):
+            tqdm.write(f"{res.name}: {res.status}: {res.error}", file=sys.stderr)
+
+    results = run_batch(items, jobs=args.jobs, executor=args.executor, address=args.address,
+                        on_result=on_result)
+    bar.close()
+    print(f"{'run':<48} {'status':<12} {'sim s':>7} {'wall s':>8} {'x real':>7}")
+    for r in results:
+        s = r.summary
+        print(f"{r.name:<48} {r.status:<12} {s.get('sim_time_s', 0) or 0:>7.1f} "
+              f"{s.get('wall_time_s', 0) or 0:>8.2f} {s.get('real_time_factor') or 0:>7.1f}")
+    bad = [r for r in results if r.status not in ("complete", "skipped")]
+    print(f"{len(results) - len(bad)} of {len(results)} runs complete"
+          + (f", {sum(r.status == 'skipped' for r in results)} skipped as already complete"
+             if any(r.status == "skipped" for r in results) else ""))
+    if bad:
+        print(f"icpwb: error: {len(bad)} run(s) did not complete: "
+              + ", ".join(r.name for r in bad), file=sys.stderr)
+        return EXIT_FAILED
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .report import make_report
+
+    made = make_report(Path(args.run), Path(args.out) if args.out else None)
+    for p in made:
+        print(p)
+    return 0
 
 
 def cmd_fmu_build(args) -> int:
@@ -34,23 +130,9 @@ def cmd_fmu_check(args) -> int:
     if problems:
         for p in problems:
             print(f"{args.fmu}: {p}", file=sys.stderr)
-        return 1
+        return EXIT_FAILED
     print(table)
     print(f"{args.fmu}: valid (fmpy found no problems)")
-    return 0
-
-
-def cmd_run(args) -> int:
-    fmus = build_all(Path(args.fmu_dir), log=lambda m: print(m, file=sys.stderr))
-    phantom = fmus[args.phantom]
-    t_first = start_value(phantom, "t_first")
-    print(f"Uncontrolled plant ({args.phantom}, motor parked at 0.63 mm), "
-          f"{args.duration:g} s simulated per heart rate:")
-    print(f"{'heart rate':>12}  {'mean ICP':>12}  {'peak-to-peak':>12}  beats")
-    for hr in args.heart_rate:
-        res = parked_plant(Path(args.fmu_dir), hr, duration=args.duration, phantom=args.phantom)
-        s = beat_stats(res["time"], res["Phantom.icp"], hr, t_first)
-        print(f"{hr:>8.0f} BPM  {s.mean_mmHg:>7.3f} mmHg  {s.amp_mmHg:>7.3f} mmHg  {s.beats}")
     return 0
 
 
@@ -59,16 +141,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     sub = p.add_subparsers(dest="command", required=True)
 
-    run = sub.add_parser("run", help="build the FMUs and simulate the uncontrolled plant")
-    run.add_argument("--fmu-dir", default=str(DEFAULT_OUT), help="where the FMUs are built")
-    run.add_argument("--phantom", default="Phantom", choices=["Phantom", "PhantomStiff"])
-    run.add_argument("--heart-rate", type=float, nargs="+", default=[60.0, 90.0])
-    run.add_argument("--duration", type=float, default=12.0, help="simulated seconds")
+    run = sub.add_parser("run", help="run one scenario (default: the plant-only scenario)")
+    run.add_argument("scenario", nargs="?", help=f"scenario YAML (default {DEFAULT_SCENARIO.name})")
+    run.add_argument("--out", help="output folder (default: the scenario's output.dir)")
+    run.add_argument("--seed", type=int, help="override the scenario's seed")
     run.set_defaults(func=cmd_run)
+
+    batch = sub.add_parser("batch", help="run scenario files and their sweeps")
+    batch.add_argument("scenarios", nargs="+")
+    batch.add_argument("--jobs", type=int, default=1, help="parallel local processes")
+    batch.add_argument("--executor", choices=["local", "dask"], default="local")
+    batch.add_argument("--address", help="Dask scheduler address, e.g. tcp://host:8786")
+    batch.add_argument("--out", help="output folder (default: each scenario's output.dir)")
+    batch.set_defaults(func=cmd_batch)
+
+    rep = sub.add_parser("report", help="figures and tables of a run file")
+    rep.add_argument("run", help="RUN.h5")
+    rep.add_argument("--out", help="output folder (default: <run folder>/report)")
+    rep.set_defaults(func=cmd_report)
 
     fmu = sub.add_parser("fmu", help="build or check FMUs").add_subparsers(dest="fmu_cmd", required=True)
     b = fmu.add_parser("build", help="compile the Modelica models into FMI 2.0 CS FMUs")
-    b.add_argument("--out", default=str(DEFAULT_OUT), help="output folder (default ./fmus)")
+    b.add_argument("--out", default="fmus", help="output folder (default ./fmus)")
     b.add_argument("--model", action="append", choices=[s.name for s in CATALOG],
                    help="build only this model (repeatable)")
     b.add_argument("--force", action="store_true", help="rebuild even if up to date")
@@ -85,18 +179,19 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except KeyboardInterrupt:
         print("icpwb: interrupted", file=sys.stderr)
-        return 130
-    except (ModelError, FMUError, OSError, ValueError) as exc:
+        return EXIT_INTERRUPTED
+    except (ModelError, ScenarioError) as exc:
         if args.debug:
             traceback.print_exc()
-        print(f"icpwb: error: {exc}".splitlines()[0] if not isinstance(exc, ModelError)
-              else f"icpwb: error: {exc}", file=sys.stderr)
-        return 1
-    except Exception as exc:  # a last resort: still one line unless --debug
+        print(f"icpwb: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    except Exception as exc:  # still one line unless --debug
         if args.debug:
             traceback.print_exc()
-        print(f"icpwb: error: {type(exc).__name__}: {exc}".splitlines()[0], file=sys.stderr)
-        return 1
+        text = str(exc).splitlines()[0] if str(exc) else ""
+        label = "" if isinstance(exc, (FMUError, OSError, ValueError)) else f"{type(exc).__name__}: "
+        print(f"icpwb: error: {label}{text}", file=sys.stderr)
+        return EXIT_FAILED
 
 
 if __name__ == "__main__":

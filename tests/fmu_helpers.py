@@ -7,7 +7,8 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from cosim.plain import Unit, run_coupled
+from cosim.fmu import FMUInstance
+from cosim.plain import run_coupled
 from models_fmu.explicit import ExplicitModel
 
 Inputs = dict[str, Callable[[float], float]]
@@ -16,7 +17,7 @@ Inputs = dict[str, Callable[[float], float]]
 def run_fmu(path: Path, inputs: Inputs, record: list[str], stop: float, step: float,
             start: dict[str, float] | None = None) -> dict[str, np.ndarray]:
     """Step one FMU alone with inputs sampled at each communication point (ZOH)."""
-    unit = Unit.load(path, "U")
+    unit = FMUInstance(path, "U")
     try:
         res = run_coupled([unit], [], stop, step, [("U", r) for r in record],
                           drive=lambda t, row: {("U", k): f(t) for k, f in inputs.items()},

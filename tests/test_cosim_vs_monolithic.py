@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from cosim.baseline import PLANT
-from cosim.plain import Unit, run_coupled
+from cosim.fmu import FMUInstance
+from cosim.plain import run_coupled
 
 
 def current(t: float) -> float:
@@ -16,7 +17,7 @@ def current(t: float) -> float:
 
 
 def cosim(fmu_dir, step: float, duration: float) -> dict:
-    units = [Unit.load(fmu_dir / f"{n}.fmu", n) for n in ("Motor", "Balloon", "Phantom")]
+    units = [FMUInstance(fmu_dir / f"{n}.fmu", n) for n in ("Motor", "Balloon", "Phantom")]
     try:
         return run_coupled(units, PLANT, duration, step, [("Motor", "position"), ("Phantom", "icp")],
                            drive=lambda t, row: {("Motor", "current"): current(t)})
@@ -26,7 +27,7 @@ def cosim(fmu_dir, step: float, duration: float) -> dict:
 
 
 def monolithic(fmu_dir, step: float, duration: float) -> dict:
-    unit = Unit.load(fmu_dir / "Plant.fmu", "Plant")
+    unit = FMUInstance(fmu_dir / "Plant.fmu", "Plant")
     try:
         # 0.1 ms sub-steps: the reference's own integration error is negligible here.
         return run_coupled([unit], [], duration, step, [("Plant", "position"), ("Plant", "icp")],

@@ -11,7 +11,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from conftest import MODELS
-from cosim.plain import Unit
+from cosim.fmu import FMUInstance
 from fmu_helpers import reference, run_fmu
 
 # The contract that scenarios and swapped-in FMUs rely on: (causality, unit).
@@ -34,7 +34,7 @@ def test_fmu_is_valid_and_loads(fmu_dir, name):
     md = read_model_description(str(path))
     assert md.fmiVersion == "2.0" and md.coSimulation is not None and md.modelExchange is None
     assert md.coSimulation.canGetAndSetFMUstate
-    unit = Unit.load(path)
+    unit = FMUInstance(path)
     assert isinstance(unit.slave, FMU2Slave)
     unit.close()
     variables = {v.name: v for v in md.modelVariables}
@@ -123,9 +123,9 @@ def test_stiff_balloon_needs_the_implicit_method(fmu_dir, explicit_models):
     assert np.max(np.abs(fmu["pressure"] - ref["pressure"])) < 0.5  # mmHg, of ~100 mmHg
 
 
-def _steps(unit: Unit, t0: float, n: int, h: float, var: str, drive=None) -> np.ndarray:
+def _steps(unit: FMUInstance, t0: float, n: int, h: float, var: str, drive=None) -> np.ndarray:
     out = np.empty(n)
-    vr = unit.vr(var)
+    vr = unit.var(var).vr
     for k in range(n):
         if drive:
             drive(t0 + k * h)
@@ -134,8 +134,8 @@ def _steps(unit: Unit, t0: float, n: int, h: float, var: str, drive=None) -> np.
     return out
 
 
-def _initialised(path, start=None) -> Unit:
-    unit = Unit.load(path)
+def _initialised(path, start=None) -> FMUInstance:
+    unit = FMUInstance(path)
     unit.set_start(start or {})
     unit.slave.setupExperiment(startTime=0.0)
     unit.slave.enterInitializationMode()
@@ -145,7 +145,7 @@ def _initialised(path, start=None) -> Unit:
 
 def test_state_round_trip_and_reset_are_exact(fmu_dir):
     unit = _initialised(fmu_dir / "Plant.fmu")
-    cur = unit.vr("current")
+    cur = unit.var("current").vr
 
     def drive(t):
         unit.slave.setReal([cur], [0.7 + 0.4 * math.sin(2 * math.pi * t)])
@@ -173,17 +173,17 @@ def test_state_round_trip_and_reset_are_exact(fmu_dir):
 def test_non_finite_input_is_an_fmi_error_not_a_crash(fmu_dir):
     unit = _initialised(fmu_dir / "Motor.fmu")
     with pytest.raises(FMICallException, match="status 3"):
-        unit.slave.setReal([unit.vr("current")], [float("nan")])
+        unit.slave.setReal([unit.var("current").vr], [float("nan")])
     assert "non-finite value for 'current'" in unit.log.last()
     # The refused value was not stored: the FMU still steps normally.
     unit.slave.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
-    assert math.isfinite(unit.slave.getReal([unit.vr("position")])[0])
+    assert math.isfinite(unit.slave.getReal([unit.var("position").vr])[0])
     unit.close()
 
 
 def test_diverging_state_is_an_fmi_error(fmu_dir):
     unit = _initialised(fmu_dir / "Balloon.fmu", STIFF | {"solver.method": 1})
-    unit.slave.setReal([unit.vr("position")], [2.0])
+    unit.slave.setReal([unit.var("position").vr], [2.0])
     with pytest.raises(FMICallException):
         for k in range(100):
             unit.slave.doStep(currentCommunicationPoint=k * 0.01, communicationStepSize=0.01)
@@ -194,7 +194,7 @@ def test_diverging_state_is_an_fmi_error(fmu_dir):
 
 
 def test_wrong_guid_is_refused(fmu_dir):
-    unit = Unit.load(fmu_dir / "Motor.fmu")
+    unit = FMUInstance(fmu_dir / "Motor.fmu")
     other = FMU2Slave(guid="{00000000-0000-0000-0000-000000000000}",
                       unzipDirectory=unit._unzipped, modelIdentifier="Motor", instanceName="x")
     with pytest.raises(Exception, match="Failed to instantiate"):

@@ -1,0 +1,225 @@
+"""One FMI 2.0 Co-Simulation FMU, loaded once, with its interface checked by name.
+
+Loading goes through fmpy (model description, extraction, FMU2Slave). The stepping
+path uses the raw ctypes entry points with preallocated arrays, so that a step does no
+name lookups and no allocations; statuses are checked here instead of in fmpy.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import shutil
+import zipfile
+from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.logging import addLoggerProxy
+
+_LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+FMI2_OK, FMI2_WARNING = 0, 1
+
+
+class FMUError(RuntimeError):
+    """An FMU that cannot be loaded or used, or a variable it does not have."""
+
+
+class FMUStepError(FMUError):
+    """An FMU call that failed during the run; the message names FMU, time and cause."""
+
+
+class MessageLog:
+    """Keeps an FMU's log messages so that an error can be reported in one line."""
+
+    def __init__(self, keep: int = 50):
+        self.messages: list[str] = []
+        self.keep = keep
+        self.callbacks = fmi2CallbackFunctions()
+        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
+        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(self.callbacks))
+
+    def _log(self, env, instance, status, category, message) -> None:
+        label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
+        self.messages.append(f"[{label}] {message.decode(errors='replace')}")
+        del self.messages[:-self.keep]
+
+    def last(self) -> str:
+        return self.messages[-1] if self.messages else "(the FMU logged no message)"
+
+
+def sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class VarInfo:
+    name: str
+    vr: int
+    type: str
+    causality: str
+    variability: str
+    unit: str | None
+
+
+class FMUInstance:
+    """A loaded and instantiated FMU; `name` is the instance name used in messages."""
+
+    def __init__(self, path: Path | str, name: str | None = None):
+        path = Path(path)
+        if not path.is_file():
+            raise FMUError(f"{path}: no such FMU file")
+        if not zipfile.is_zipfile(path):
+            raise FMUError(f"{path}: not an FMU (the file is not a zip archive)")
+        try:
+            md = read_model_description(str(path))
+        except Exception as exc:
+            raise FMUError(f"{path}: unreadable modelDescription.xml ({exc})".splitlines()[0]) from None
+        if md.fmiVersion != "2.0":
+            raise FMUError(f"{path}: FMI {md.fmiVersion} FMU; the master needs FMI 2.0")
+        if md.coSimulation is None:
+            raise FMUError(f"{path}: the FMU offers no Co-Simulation interface (Model Exchange only)")
+        self.path = path
+        self.name = name or md.modelName
+        self.description = md
+        self.sha256 = sha256(path)
+        self.variables = {v.name: VarInfo(v.name, v.valueReference, v.type, v.causality,
+                                          v.variability, v.unit or (v.declaredType.unit
+                                                                    if v.declaredType else None))
+                          for v in md.modelVariables}
+        self._unzipped = extract(str(path))
+        try:
+            self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipped,
+                                   modelIdentifier=md.coSimulation.modelIdentifier,
+                                   instanceName=self.name)
+            self.log = MessageLog()
+            self.slave.instantiate(callbacks=self.log.callbacks)
+        except Exception as exc:
+            shutil.rmtree(self._unzipped, ignore_errors=True)
+            raise FMUError(f"{path}: cannot load the FMU's binary ({exc})".splitlines()[0]) from None
+        dll = self.slave.dll
+        self._comp = self.slave.component
+        self._set_real = dll.fmi2SetReal
+        self._get_real = dll.fmi2GetReal
+        self._do_step = dll.fmi2DoStep
+        for f in (self._set_real, self._get_real):
+            f.argtypes = [c_void_p, ctypes.POINTER(c_uint), c_size_t, ctypes.POINTER(c_double)]
+            f.restype = c_int
+        self._do_step.argtypes = [c_void_p, c_double, c_double, c_int]
+        self._do_step.restype = c_int
+        self._closed = False
+
+    # -- interface ---------------------------------------------------------------
+    def var(self, name: str) -> VarInfo:
+        try:
+            return self.variables[name]
+        except KeyError:
+            raise FMUError(f"{self.name} ({self.path.name}): no variable '{name}'") from None
+
+    def require(self, name: str, causality: set[str], unit: str | None = None,
+                type_: str = "Real") -> VarInfo:
+        """Check one connected variable; raise a one-line FMUError naming what is wrong."""
+        v = self.var(name)
+        where = f"{self.name} ({self.path.name}): variable '{name}'"
+        if v.causality not in causality:
+            raise FMUError(f"{where} has causality '{v.causality}', expected {' or '.join(sorted(causality))}")
+        if v.type != type_:
+            raise FMUError(f"{where} is {v.type}, expected {type_}")
+        if unit is not None and (v.unit or "") != unit:
+            raise FMUError(f"{where} has unit '{v.unit or ''}', expected '{unit}'")
+        return v
+
+    # -- set-up (fmpy's checked calls; not in the hot path) ----------------------
+    def set_start(self, values: dict[str, float]) -> None:
+        """Parameters and start values, before initialisation (Real or Integer)."""
+        for name, value in values.items():
+            v = self.var(name)
+            if v.causality not in ("parameter", "input") and v.variability == "constant":
+                raise FMUError(f"{self.name}: '{name}' is a constant and cannot be set")
+            try:
+                if v.type == "Integer":
+                    self.slave.setInteger([v.vr], [int(value)])
+                elif v.type == "Boolean":
+                    self.slave.setBoolean([v.vr], [bool(value)])
+                else:
+                    self.slave.setReal([v.vr], [float(value)])
+            except Exception:
+                raise FMUError(f"{self.name}: cannot set '{name}' = {value}: {self.log.last()}") from None
+
+    def initialise(self, start_time: float = 0.0) -> None:
+        try:
+            self.slave.setupExperiment(startTime=start_time)
+            self.slave.enterInitializationMode()
+        except Exception:
+            raise FMUError(f"{self.name}: initialisation failed: {self.log.last()}") from None
+
+    def exit_initialisation(self) -> None:
+        try:
+            self.slave.exitInitializationMode()
+        except Exception:
+            raise FMUError(f"{self.name}: initialisation failed: {self.log.last()}") from None
+
+    # -- hot path ----------------------------------------------------------------
+    def real_port(self, names: list[str], buffer: np.ndarray | None = None) -> "RealPort":
+        return RealPort(self, [self.var(n).vr for n in names], buffer)
+
+    def do_step(self, t: float, h: float) -> None:
+        status = self._do_step(self._comp, t, h, 1)
+        if status > FMI2_WARNING:
+            label = _LABELS[status] if status < len(_LABELS) else str(status)
+            raise FMUStepError(f"{self.name}: doStep at t={t:.6g} s returned {label}: {self.log.last()}")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.slave.terminate()
+        except Exception:
+            pass
+        try:
+            self.slave.freeInstance()
+        finally:
+            shutil.rmtree(self._unzipped, ignore_errors=True)
+
+
+class RealPort:
+    """A fixed list of Real value references and the float64 values they exchange.
+
+    `values` is a numpy array that the FMI call reads or writes directly; pass `buffer`
+    (a contiguous float64 slice) to make it alias memory of the caller's, e.g. a bus.
+    """
+
+    def __init__(self, fmu: FMUInstance, vrs: list[int], buffer: np.ndarray | None = None):
+        self.fmu = fmu
+        self.n = len(vrs)
+        self.vrs = (c_uint * max(self.n, 1))(*vrs)
+        if buffer is None:
+            buffer = np.zeros(max(self.n, 1))
+        if buffer.dtype != np.float64 or not buffer.flags.c_contiguous or len(buffer) < self.n:
+            raise ValueError("RealPort buffer must be a contiguous float64 array of its size")
+        self._owner = buffer  # keeps the memory alive
+        self.buf = buffer.ctypes.data_as(ctypes.POINTER(c_double))
+        self.values = buffer[: self.n]
+
+    def get(self) -> np.ndarray:
+        if self.n:
+            status = self.fmu._get_real(self.fmu._comp, self.vrs, self.n, self.buf)
+            if status > FMI2_WARNING:
+                raise FMUStepError(f"{self.fmu.name}: getReal failed: {self.fmu.log.last()}")
+        return self.values
+
+    def set(self) -> None:
+        if self.n:
+            status = self.fmu._set_real(self.fmu._comp, self.vrs, self.n, self.buf)
+            if status > FMI2_WARNING:
+                raise FMUStepError(f"{self.fmu.name}: setReal failed: {self.fmu.log.last()}")
