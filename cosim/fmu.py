@@ -33,24 +33,49 @@ class FMUStepError(FMUError):
 
 
 class MessageLog:
-    """Keeps an FMU's log messages so that an error can be reported in one line."""
+    """Keeps one FMU instance's log messages so that an error can be reported in one line.
 
-    def __init__(self, keep: int = 50):
+    fmpy's logger proxy (needed for the variadic FMI logger) holds a single process-wide
+    Python callback, so all instances share one callbacks struct and the messages are
+    routed by instance name.
+    """
+
+    _routes: dict[bytes, "MessageLog"] = {}
+    _callbacks: fmi2CallbackFunctions | None = None
+    _counter = 0
+
+    def __init__(self, name: str, keep: int = 50):
+        MessageLog._counter += 1
+        self.instance_name = f"{name}#{MessageLog._counter}"
         self.messages: list[str] = []
         self.keep = keep
-        self.callbacks = fmi2CallbackFunctions()
-        self.callbacks.logger = fmi2CallbackLoggerTYPE(self._log)
-        self.callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        self.callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(self.callbacks))
+        MessageLog._routes[self.instance_name.encode()] = self
 
-    def _log(self, env, instance, status, category, message) -> None:
+    @classmethod
+    def callbacks(cls) -> fmi2CallbackFunctions:
+        if cls._callbacks is None:
+            cb = fmi2CallbackFunctions()
+            cb.logger = fmi2CallbackLoggerTYPE(cls._log)
+            cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+            cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+            addLoggerProxy(byref(cb))
+            cls._callbacks = cb
+        return cls._callbacks
+
+    @classmethod
+    def _log(cls, env, instance, status, category, message) -> None:
+        target = cls._routes.get(instance)
+        if target is None:
+            return
         label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
-        self.messages.append(f"[{label}] {message.decode(errors='replace')}")
-        del self.messages[:-self.keep]
+        target.messages.append(f"[{label}] {message.decode(errors='replace')}")
+        del target.messages[:-target.keep]
 
     def last(self) -> str:
         return self.messages[-1] if self.messages else "(the FMU logged no message)"
+
+    def release(self) -> None:
+        MessageLog._routes.pop(self.instance_name.encode(), None)
 
 
 def sha256(path: Path) -> str:
@@ -80,14 +105,18 @@ class FMUInstance:
             raise FMUError(f"{path}: no such FMU file")
         if not zipfile.is_zipfile(path):
             raise FMUError(f"{path}: not an FMU (the file is not a zip archive)")
-        try:
-            md = read_model_description(str(path))
+        try:  # the kind first, so that a non-CS FMU is named as such...
+            md = read_model_description(str(path), validate=False)
         except Exception as exc:
             raise FMUError(f"{path}: unreadable modelDescription.xml ({exc})".splitlines()[0]) from None
         if md.fmiVersion != "2.0":
             raise FMUError(f"{path}: FMI {md.fmiVersion} FMU; the master needs FMI 2.0")
         if md.coSimulation is None:
             raise FMUError(f"{path}: the FMU offers no Co-Simulation interface (Model Exchange only)")
+        try:  # ...then the full validation
+            md = read_model_description(str(path))
+        except Exception as exc:
+            raise FMUError(f"{path}: invalid modelDescription.xml ({exc})".splitlines()[0]) from None
         self.path = path
         self.name = name or md.modelName
         self.description = md
@@ -98,11 +127,11 @@ class FMUInstance:
                           for v in md.modelVariables}
         self._unzipped = extract(str(path))
         try:
+            self.log = MessageLog(self.name)
             self.slave = FMU2Slave(guid=md.guid, unzipDirectory=self._unzipped,
                                    modelIdentifier=md.coSimulation.modelIdentifier,
-                                   instanceName=self.name)
-            self.log = MessageLog()
-            self.slave.instantiate(callbacks=self.log.callbacks)
+                                   instanceName=self.log.instance_name)
+            self.slave.instantiate(callbacks=MessageLog.callbacks())
         except Exception as exc:
             shutil.rmtree(self._unzipped, ignore_errors=True)
             raise FMUError(f"{path}: cannot load the FMU's binary ({exc})".splitlines()[0]) from None
@@ -189,6 +218,7 @@ class FMUInstance:
         try:
             self.slave.freeInstance()
         finally:
+            self.log.release()
             shutil.rmtree(self._unzipped, ignore_errors=True)
 
 

@@ -19,6 +19,18 @@ from .recorder import Recorder
 from .scenario import Loaded, split_channel
 
 
+class Interrupted(RuntimeError):
+    """A stop was requested (Ctrl-C, SIGTERM): the run ends cleanly, marked interrupted."""
+
+
+class StopFlag:
+    """Set from a signal handler; the stepping loop polls it (signals never unwind
+    through HDF5 or ctypes calls, where an exception could be lost or leave a mess)."""
+
+    def __init__(self) -> None:
+        self.reason: str | None = None
+
+
 @dataclass
 class _Wiring:
     unit: FMUInstance
@@ -60,10 +72,13 @@ class Master:
         self.actuators = list(ctrl.actuators) if ctrl else []
         self.measurements = list(ctrl.measurements) if ctrl else []
         driven: dict[str, str] = {}  # input channel -> what drives it
+        self.unchecked_units: list[str] = []  # connections where an end declares no unit
         for a, av, b, bv in plant.links:
             src = by[a].require(av, {"output"})
             dst = by[b].require(bv, {"input"})
-            if src.unit and dst.unit and src.unit != dst.unit:
+            if not (src.unit and dst.unit):
+                self.unchecked_units.append(f"{a}.{av} -> {b}.{bv}")
+            elif src.unit != dst.unit:
                 raise FMUError(f"{b} ({by[b].path.name}): variable '{bv}' has unit '{dst.unit}', "
                                f"but {a}.{av} delivers '{src.unit}'")
             driven[f"{b}.{bv}"] = f"{a}.{av}"
@@ -98,13 +113,15 @@ class Master:
             if f not in by:
                 continue  # e.g. the default motor limits on a plant without a motor
             if lim.channel not in self.actuators:
+                if by[f].var(v).causality == "input":
+                    continue  # an input no controller drives: nothing to enforce
                 by[f].require(v, {"output"})
             self.limits[key] = lim
         # ---- bus layout: unit outputs | constant inputs | actuators
         record = plant.record
         if record is None:
             record = [f"{u.name}.{v.name}" for u in self.units for v in u.variables.values()
-                      if v.causality == "output" and v.type == "Real"]
+                      if v.causality == "output" and v.type == "Real"] + self.actuators
         for ch in record:
             f, v = split_channel(ch)
             if f not in by:
@@ -172,7 +189,11 @@ class Master:
         for u in self.units:
             u.set_start(self.sc.plant.fmus[u.name].parameters)
             u.initialise(0.0)
-        # Initial values flow along the connections in stepping order.
+        # Outputs computable from start values first, so that an input fed by an FMU later
+        # in the order starts from that FMU's initial output rather than from zero...
+        for w in self.wiring:
+            w.out_port.get()
+        # ...then initial values flow along the connections in stepping order.
         for w in self.wiring:
             np.take(self.bus, w.in_index, out=w.in_port.values)
             w.in_port.set()
@@ -183,7 +204,7 @@ class Master:
             w.out_port.get()
 
     def run(self, recorder: Recorder, progress: Callable[[float], None] | None = None,
-            rng: np.random.Generator | None = None) -> dict:
+            rng: np.random.Generator | None = None, stop: StopFlag | None = None) -> dict:
         """Simulate the scenario's duration; returns counters kept by the master."""
         sc = self.sc
         h = sc.plant.communication_step
@@ -224,8 +245,12 @@ class Master:
         saturated = 0
         perf = time.perf_counter_ns
         progress_every = max(1, int(round(1.0 / h)))
+        stop = stop or StopFlag()
+        poll = max(1, int(round(0.05 / h)))  # look at the stop flag every 50 ms simulated
         for k in range(n_steps):
             t = k * h
+            if k % poll == 0 and stop.reason is not None:
+                raise Interrupted(stop.reason)
             if ctl_stream is not None and k % ticks == 0:
                 take(bus, self.meas_index, out=y)
                 if has_noise:

@@ -9,15 +9,20 @@ Layout of one run file:
     /status            a one-element string dataset: 'running' until the file is finalised
 
 The file is written in SWMR mode, so it can be read while the run goes on and after a
-SIGKILL (open it with ``h5py.File(path, "r", swmr=True)``, as `open_run` does). Root
+SIGKILL (open it with ``h5py.File(path, "r", swmr=True)``, as `open_run` does). Each
+channel is its own dataset and blocks are appended channel by channel, so a reader of a
+live or killed file may find channels one block apart: use their common length. Root
 attributes cannot change in SWMR mode: the final status goes into /status at once and
 into the attributes when the file is closed and reopened at the end.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import gc
 import json
 import os
+import resource
+import shutil
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -49,10 +54,53 @@ def run_status(path: Path | str) -> str:
         return "unreadable"
 
 
+class OutputError(OSError):
+    """The run file cannot be written (disk full, file too large, I/O error).
+
+    `clean` is True when the write was refused beforehand (the file is intact and can
+    still take its final status), False when HDF5 itself failed to write.
+    """
+
+    def __init__(self, message: str, clean: bool = False):
+        super().__init__(message)
+        self.clean = clean
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
+def _output_error(exc: Exception, path) -> OutputError:
+    text = str(exc)
+    for marker in ("error message = '", "errno = "):
+        if marker in text:
+            reason = text.split(marker, 1)[1].split("'", 1)[0].split(",", 1)[0]
+            break
+    else:
+        reason = text.splitlines()[0] if text else type(exc).__name__
+    return OutputError(f"output: cannot write {path} ({reason})", clean=False)
+
+
+MARGIN_BYTES = 256 * 1024  # kept free for metadata, the final status and summary.json
+
+
+def room_left(path: Path) -> float:
+    """Bytes this file may still grow by: free disk space, or the file-size limit if lower."""
+    free = shutil.disk_usage(path.parent).free
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY:
+        try:
+            free = min(free, limit - path.stat().st_size)
+        except OSError:
+            pass
+    return float(free)
+
+
 class Stream:
     """A set of float64 channels sharing one time base, buffered and appended in blocks."""
 
-    def __init__(self, group: h5py.Group, channels: Sequence[tuple[str, str]], block_rows: int):
+    def __init__(self, group: h5py.Group, channels: Sequence[tuple[str, str]], block_rows: int,
+                 recorder: "Recorder | None" = None):
+        self.recorder = recorder
         self.names = [c for c, _ in channels]
         self.block = np.empty((block_rows, len(channels)))
         self.rows = 0
@@ -76,11 +124,16 @@ class Stream:
         if not self.rows:
             return
         data = self.block[: self.rows]
-        for j, ds in enumerate(self.datasets):
-            n = ds.shape[0]
-            ds.resize((n + self.rows,))
-            ds[n:] = data[:, j]
-            ds.flush()
+        if self.recorder is not None:
+            self.recorder.ensure_room(data.nbytes)
+        try:
+            for j, ds in enumerate(self.datasets):
+                n = ds.shape[0]
+                ds.resize((n + self.rows,))
+                ds[n:] = data[:, j]
+                ds.flush()
+        except (OSError, RuntimeError) as exc:  # h5py reports a failed write as either
+            raise _output_error(exc, ds.file.filename) from None
         self.rows = 0
 
 
@@ -102,7 +155,7 @@ class Recorder:
         self.streams: dict[str, Stream] = {}
 
     def stream(self, group: str, channels: Sequence[tuple[str, str]], block_rows: int) -> Stream:
-        s = Stream(self.file[group], channels, block_rows)
+        s = Stream(self.file[group], channels, block_rows, self)
         self.streams[group] = s
         return s
 
@@ -111,26 +164,51 @@ class Recorder:
         self.file.swmr_mode = True
         self.file.flush()
 
+    def ensure_room(self, nbytes: int) -> None:
+        """Refuse a block that would leave less than the margin: HDF5 does not survive a
+        failed write well, so a full disk is detected before it happens."""
+        left = room_left(self.path)
+        if left < 2 * nbytes + MARGIN_BYTES:
+            raise OutputError(f"output: no space left for {self.path} ({left / 1e3:.0f} kB free, "
+                              f"{(2 * nbytes + MARGIN_BYTES) / 1e3:.0f} kB needed for the next block)", clean=True)
+
     def flush(self) -> None:
         for s in self.streams.values():
             s.write()
-        self.file.flush()
+        try:
+            self.file.flush()
+        except (OSError, RuntimeError) as exc:
+            raise _output_error(exc, self.path) from None
 
     def close(self, status: str, error: str | None = None, extra_attrs: dict | None = None) -> None:
         """Write what is buffered, mark the status, and finalise the attributes."""
+        broken = False
         try:
             self.flush()
-        except Exception as exc:  # e.g. the disk is full: keep what is already on disk
-            self.partial_error = f"{type(exc).__name__}: {exc}"
-        try:
-            self.status[0] = status.encode()
-            self.file.flush()
-        except Exception:
-            pass
+        except OutputError as exc:  # the disk is full: keep what is already on disk
+            self.partial_error, broken = str(exc), not exc.clean
+        except Exception as exc:
+            self.partial_error, broken = f"{type(exc).__name__}: {exc}", True
+        if not broken:
+            try:
+                self.status[0] = status.encode()
+                self.file.flush()
+            except Exception as exc:
+                self.partial_error, broken = self.partial_error or f"{type(exc).__name__}: {exc}", True
+        # Drop every handle before closing: after a failed write HDF5 cannot flush them,
+        # and handles left to the garbage collector would be released into a broken file.
+        for st in self.streams.values():
+            st.datasets = []
+        self.streams = {}
+        self.status = None
         try:
             self.file.close()
         except Exception:
             pass
+        self.file = None
+        gc.collect()
+        if broken:
+            return  # HDF5 cannot write this file any more; summary.json carries the status
         try:
             with h5py.File(self.path, "r+") as f:
                 f.attrs["status"] = status

@@ -17,16 +17,12 @@ import numpy as np
 
 from .controller_api import ControllerError, finish, load_python_controller
 from .fmu import FMUError
-from .master import Master
+from .master import Interrupted, Master, StopFlag
 from .metrics import beat_table, summarise
-from .recorder import Recorder, open_run, write_beats, write_json_atomic
+from .recorder import OutputError, Recorder, open_run, write_beats, write_json_atomic
 from .scenario import Loaded, ScenarioError, parse_scenario
 
 PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic")
-
-
-class Interrupted(RuntimeError):
-    """SIGTERM or Ctrl-C: the run stops cleanly and is marked interrupted."""
 
 
 class RunFailed(RuntimeError):
@@ -78,24 +74,30 @@ def make_controller(loaded: Loaded):
     raise ScenarioError(f"{loaded.source}: controller.type: '{spec.type}' is not available")
 
 
-class _SigTerm:
-    """Turn SIGTERM into an Interrupted exception for the duration of a run."""
+class _Signals:
+    """Ctrl-C and SIGTERM set a stop flag that the master polls; a second Ctrl-C raises
+    at once. Outside the main thread (e.g. a Dask worker) signals are left alone."""
 
-    def __enter__(self):
-        self.previous = None
-        try:
-            self.previous = signal.signal(signal.SIGTERM, self._raise)
-        except ValueError:  # not in the main thread (e.g. a Dask worker thread)
-            self.previous = None
+    def __init__(self) -> None:
+        self.flag = StopFlag()
+        self.previous: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        if signum == signal.SIGINT and self.flag.reason is not None:
+            raise KeyboardInterrupt
+        self.flag.reason = "interrupted by Ctrl-C" if signum == signal.SIGINT else "terminated by SIGTERM"
+
+    def __enter__(self) -> "_Signals":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self.previous[sig] = signal.signal(sig, self._handle)
+            except ValueError:  # not the main thread
+                pass
         return self
 
-    @staticmethod
-    def _raise(signum, frame):
-        raise Interrupted("terminated by SIGTERM")
-
-    def __exit__(self, *exc):
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
+    def __exit__(self, *exc) -> bool:
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
         return False
 
 
@@ -115,7 +117,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
     wall0 = time.perf_counter()
     status, error, recorder, master, counters = "failed", None, None, None, {}
     try:
-        with _SigTerm():
+        with _Signals() as signals:
             try:
                 controller = controller if controller is not None else make_controller(loaded)
                 master = Master(loaded, controller)
@@ -125,13 +127,17 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                     "fmu_sha256": {u.name: u.sha256 for u in master.units},
                     "fmu_paths": {u.name: str(u.path) for u in master.units},
                     "git_revision": git_revision(), "undriven_inputs": master.undriven,
+                    "unit_unchecked_connections": master.unchecked_units,
                 })
-                counters = master.run(recorder, progress, np.random.default_rng(sc.seed))
+                counters = master.run(recorder, progress, np.random.default_rng(sc.seed),
+                                      signals.flag)
                 status = "complete"
             except (KeyboardInterrupt, Interrupted) as exc:
                 status, error = "interrupted", str(exc) or "interrupted by Ctrl-C"
             except (FMUError, ControllerError, ScenarioError) as exc:
                 status, error = "failed", str(exc).splitlines()[0]
+            except OutputError as exc:
+                status, error = "failed", str(exc)
             except OSError as exc:
                 status, error = "failed", f"output: {exc.strerror or exc} ({h5_path})"
             except Exception as exc:  # a bug or an unforeseen fault: still a clean record
@@ -140,7 +146,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                 if recorder is not None:
                     recorder.close(status, error, {"wall_time_s": time.perf_counter() - wall0})
                     if recorder.partial_error and status == "complete":
-                        status, error = "failed", f"output: {recorder.partial_error}"
+                        status, error = "failed", recorder.partial_error
                 if master is not None:
                     master.close()
     except (KeyboardInterrupt, Interrupted) as exc:  # a second signal during clean-up
@@ -149,6 +155,9 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
     summary = {"scenario": sc.name, "status": status, "error": error, "seed": sc.seed,
                "run_file": str(h5_path) if recorder is not None else None,
                "wall_time_s": wall}
+    if master is not None and master.unchecked_units:
+        summary["warnings"] = [f"units not checked (an end declares none): {c}"
+                               for c in master.unchecked_units]
     if recorder is not None:
         try:
             with open_run(h5_path) as f:

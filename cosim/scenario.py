@@ -222,7 +222,7 @@ class OutputSpec(Strict):
 
 
 class Scenario(Strict):
-    name: str = Field(pattern=r"^[A-Za-z0-9_.-]{1,80}$")
+    name: str = Field(pattern=r"^[A-Za-z0-9_.=-]{1,80}$")
     duration: float = Field(gt=0.0, le=86400.0)
     seed: int = Field(0, ge=0, lt=2**63)
     plant: PlantSpec
@@ -241,7 +241,7 @@ class Scenario(Strict):
                              f"multiple of plant.communication_step {h} s")
         if self.duration < h:
             raise ValueError(f"duration {self.duration} s is shorter than one communication step")
-        if self.controller.type != "none":
+        if self.controller.type not in ("none", "python"):  # python ones declare their own
             act_fmu = split_channel(self.controller.actuator)[0]
             if act_fmu not in self.plant.fmus:
                 raise ValueError(f"controller.actuator: no FMU named '{act_fmu}'")

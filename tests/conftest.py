@@ -1,6 +1,7 @@
 """Shared fixtures: the five FMUs are built once per test session into a temp folder."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -14,8 +15,10 @@ MODELS = ["Motor", "Balloon", "Phantom", "PhantomStiff", "Plant"]
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
+    """Built FMUs; also where scenarios' builtin:<Model> paths resolve during the tests."""
     out = tmp_path_factory.mktemp("fmus")
     build_all(out, log=lambda m: None)
+    os.environ["ICPWB_FMU_DIR"] = str(out)  # inherited by batch worker processes too
     return out
 
 

@@ -11,7 +11,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from conftest import MODELS
-from cosim.fmu import FMUInstance
+from cosim.fmu import FMUInstance, MessageLog
 from fmu_helpers import reference, run_fmu
 
 # The contract that scenarios and swapped-in FMUs rely on: (causality, unit).
@@ -196,8 +196,9 @@ def test_diverging_state_is_an_fmi_error(fmu_dir):
 def test_wrong_guid_is_refused(fmu_dir):
     unit = FMUInstance(fmu_dir / "Motor.fmu")
     other = FMU2Slave(guid="{00000000-0000-0000-0000-000000000000}",
-                      unzipDirectory=unit._unzipped, modelIdentifier="Motor", instanceName="x")
+                      unzipDirectory=unit._unzipped, modelIdentifier="Motor",
+                      instanceName=unit.log.instance_name)
     with pytest.raises(Exception, match="Failed to instantiate"):
-        other.instantiate(callbacks=unit.log.callbacks)
+        other.instantiate(callbacks=MessageLog.callbacks())
     assert "GUID mismatch" in unit.log.last()
     unit.close()

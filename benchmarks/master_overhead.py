@@ -1,0 +1,238 @@
+"""Overhead of the workbench master: wall time per simulated second of the plant-only scenario.
+
+The plant of scenarios/plant_only.yaml (Balloon then Phantom, Gauss-Seidel, 1 ms communication
+step, Phantom.icp -> Balloon.icp, Balloon.volume -> Phantom.balloon_volume, Balloon.position =
+0.63, heart_rate 60) is run, in one process and R interleaved repetitions, by:
+
+1. the workbench master: cosim.runner.run_scenario end to end (FMU loading, HDF5 run file,
+   summary), and Master.run alone (the stepping loop with its HDF5 traces);
+2. fmpy.simulate_fmu on each FMU alone with constant inputs (no coupling: a reference for
+   the cost of fmpy's own loop), the two times summed;
+3. a bare loop: the two FMU2Slave instances coupled by hand (setReal/doStep/getReal per step,
+   value references resolved once, only the ICP kept in a preallocated array).
+
+It prints medians and minima, microseconds per communication step, the ratios, checks that
+the master's and the bare loop's ICP traces agree, and profiles one Master.run.
+
+    python benchmarks/master_overhead.py [--duration S] [--repeats R] [--fmu-dir DIR]
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import platform
+import pstats
+import statistics
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import fmpy
+import h5py
+import numpy as np
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+from fmpy.model_description import ModelDescription
+
+from cosim.master import Master
+from cosim.recorder import Recorder
+from cosim.runner import run_scenario
+from cosim.scenario import Loaded, load_scenario, parse_scenario
+from models_fmu.build import build_all
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "plant_only.yaml"
+POSITION, HEART_RATE = 0.63, 60.0
+# Constant inputs/parameters of each FMU when simulate_fmu runs it alone.
+ALONE: dict[str, dict[str, float]] = {
+    "Balloon": {"position": POSITION, "icp": 15.0},
+    "Phantom": {"balloon_volume": 0.0, "heart_rate": HEART_RATE},
+}
+
+
+@dataclass(frozen=True)
+class Unzipped:
+    """One FMU, extracted once, with its model description."""
+
+    name: str
+    md: ModelDescription
+    unzipped: str
+
+    @classmethod
+    def of(cls, name: str, fmu: Path, work: Path) -> "Unzipped":
+        return cls(name, read_model_description(str(fmu)), extract(str(fmu), unzipdir=str(work / name)))
+
+    def vr(self, var: str) -> int:
+        return next(v.valueReference for v in self.md.modelVariables if v.name == var)
+
+    def slave(self) -> FMU2Slave:
+        s = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipped,
+                      modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        s.instantiate()
+        return s
+
+
+# ---------------------------------------------------------------- the measured methods
+# Each returns the wall time in seconds of one run of `duration` simulated seconds.
+
+def time_run_scenario(loaded: Loaded, out: Path) -> float:
+    """cosim.runner.run_scenario end to end, as its summary reports it (wall per sim time)."""
+    summary = run_scenario(loaded, out)
+    return summary["wall_time_s"] / summary["sim_time_s"] * loaded.scenario.duration
+
+
+def time_master_loop(loaded: Loaded, run_file: Path, profiler: cProfile.Profile | None = None) -> float:
+    """Master.run alone (initialisation, stepping, HDF5 traces); FMU loading is outside."""
+    master = Master(loaded, None)
+    recorder = Recorder(run_file, {})
+    try:
+        t0 = time.perf_counter()
+        if profiler is not None:
+            profiler.runcall(master.run, recorder)
+        else:
+            master.run(recorder)
+        return time.perf_counter() - t0
+    finally:
+        recorder.close("complete")
+        master.close()
+
+
+def time_simulate_fmu(fmu: Unzipped, duration: float, h: float) -> float:
+    """fmpy.simulate_fmu on one FMU alone with constant inputs (extraction done beforehand)."""
+    t0 = time.perf_counter()
+    fmpy.simulate_fmu(fmu.unzipped, model_description=fmu.md, fmi_type="CoSimulation",
+                      stop_time=duration, step_size=h, output_interval=h, start_values=ALONE[fmu.name])
+    return time.perf_counter() - t0
+
+
+def time_bare_loop(balloon: Unzipped, phantom: Unzipped, duration: float, h: float,
+                   icp: np.ndarray) -> float:
+    """Balloon and Phantom coupled by hand with FMU2Slave; fills icp[0..n] with Phantom.icp."""
+    b, p = balloon.slave(), phantom.slave()
+    b_pos, b_icp, b_vol = ([balloon.vr(n)] for n in ("position", "icp", "volume"))
+    p_vol, p_icp, p_hr = ([phantom.vr(n)] for n in ("balloon_volume", "icp", "heart_rate"))
+    n = len(icp) - 1
+    t0 = time.perf_counter()
+    p.setReal(p_hr, [HEART_RATE])
+    for s in (b, p):
+        s.setupExperiment(startTime=0.0)
+        s.enterInitializationMode()
+    b.setReal(b_pos + b_icp, [POSITION, 0.0])  # Phantom.icp is not known yet (as in the master)
+    p.setReal(p_vol, b.getReal(b_vol))
+    for s in (b, p):
+        s.exitInitializationMode()
+    y = p.getReal(p_icp)
+    icp[0] = y[0]
+    for k in range(n):
+        t = k * h
+        b.setReal(b_icp, y)
+        b.doStep(t, h)
+        p.setReal(p_vol, b.getReal(b_vol))
+        p.doStep(t, h)
+        y = p.getReal(p_icp)
+        icp[k + 1] = y[0]
+    wall = time.perf_counter() - t0
+    for s in (b, p):
+        s.terminate()
+        s.freeInstance()
+    return wall
+
+
+# ---------------------------------------------------------------- reporting
+def top_functions(profiler: cProfile.Profile, n: int) -> list[str]:
+    """The n functions with the largest own time, one formatted line each."""
+    rows = sorted(pstats.Stats(profiler).stats.items(), key=lambda kv: kv[1][2], reverse=True)[:n]
+    out = []
+    for (file, line, func), (_, calls, tottime, cumtime, _) in rows:
+        where = func if file == "~" else f"{Path(file).parent.name}/{Path(file).name}:{line}({func})"
+        out.append(f"  {tottime:8.3f} {cumtime:8.3f} {calls:>9}  {where}")
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--duration", type=float, default=20.0,
+                    help="simulated seconds per run (default 20)")
+    ap.add_argument("--repeats", type=int, default=5, help="repetitions of each method (default 5)")
+    ap.add_argument("--fmu-dir", type=Path, help="build/reuse the FMUs here (default: a temp dir)")
+    args = ap.parse_args(argv)
+    if args.repeats < 1 or not args.duration > 0:
+        ap.error("--repeats must be >= 1 and --duration > 0")
+
+    with tempfile.TemporaryDirectory(prefix="master_overhead_") as tmp:
+        work = Path(tmp)
+        fmu_dir = (args.fmu_dir or work / "fmus").resolve()
+        fmus = build_all(fmu_dir, models=list(ALONE), log=lambda m: print(m, file=sys.stderr))
+        os.environ["ICPWB_FMU_DIR"] = str(fmu_dir)  # the scenario's builtin: paths resolve here
+        base = load_scenario(SCENARIO)
+        loaded = parse_scenario(dict(base.raw, duration=args.duration), "bench", base.base_dir)
+        sc = loaded.scenario
+        h = sc.plant.communication_step
+        n_steps = int(round(sc.duration / h))
+        assert list(sc.plant.fmus) == list(ALONE), "plant_only.yaml no longer steps Balloon, Phantom"
+        balloon, phantom = (Unzipped.of(n, fmus[n], work) for n in ALONE)
+        run_file, icp_bare = work / "master.h5", np.empty(n_steps + 1)
+
+        methods: dict[str, Callable[[], float]] = {
+            "run_scenario (load + HDF5 + summary)": lambda: time_run_scenario(loaded, work / "runs"),
+            "Master.run (stepping loop + traces)": lambda: time_master_loop(loaded, run_file),
+            "simulate_fmu Balloon alone": lambda: time_simulate_fmu(balloon, sc.duration, h),
+            "simulate_fmu Phantom alone": lambda: time_simulate_fmu(phantom, sc.duration, h),
+            "bare FMU2Slave loop (coupled)": lambda: time_bare_loop(balloon, phantom, sc.duration, h,
+                                                                    icp_bare),
+        }
+        walls: dict[str, list[float]] = {name: [] for name in methods}
+        for _ in range(args.repeats):  # interleaved, so that drift hits every method alike
+            for name, run in methods.items():
+                walls[name].append(run())
+        fmpy_sum = "fmpy.simulate_fmu (each FMU alone, summed)"
+        walls[fmpy_sum] = [a + b for a, b in zip(walls["simulate_fmu Balloon alone"],
+                                                 walls["simulate_fmu Phantom alone"])]
+
+        with h5py.File(run_file, "r") as f:
+            icp_master = f["traces/Phantom.icp"][:]
+        profiler = cProfile.Profile()
+        time_master_loop(loaded, work / "profiled.h5", profiler)
+
+    print(f"python {platform.python_version()} ({platform.python_implementation()}), "
+          f"fmpy {fmpy.__version__}, numpy {np.__version__}, h5py {h5py.__version__}, "
+          f"cpus {os.cpu_count()}, {platform.machine()} {platform.system()} {platform.release()}")
+    print(f"scenario {SCENARIO.name}: {sc.duration:g} s simulated = {n_steps} steps of {h:g} s, "
+          f"FMUs {' -> '.join(sc.plant.fmus)}; {args.repeats} interleaved repetitions\n")
+    head = f"{'method':<44}{'wall s per sim s':>20}{'us per step':>18}"
+    print(head)
+    print(f"{'':<44}{'median / min':>20}{'median / min':>18}")
+    print("-" * len(head))
+    med = {name: statistics.median(w) for name, w in walls.items()}
+    for name, w in walls.items():
+        per_s = f"{med[name] / sc.duration:.4f} / {min(w) / sc.duration:.4f}"
+        per_step = f"{med[name] / n_steps * 1e6:.2f} / {min(w) / n_steps * 1e6:.2f}"
+        print(f"{name:<44}{per_s:>20}{per_step:>18}")
+    print("\nnote: simulate_fmu runs each FMU alone with constant inputs (no coupling, no exchange\n"
+          "      between FMUs): a reference for fmpy's own loop cost, not the same co-simulation.")
+
+    bare, loop = med["bare FMU2Slave loop (coupled)"], med["Master.run (stepping loop + traces)"]
+    full = med["run_scenario (load + HDF5 + summary)"]
+    print("\nratios of medians:")
+    print(f"  Master.run   / bare loop    {loop / bare:6.2f}x  (target <= 1.5x: "
+          f"{'met' if loop / bare <= 1.5 else 'NOT met'})")
+    print(f"  run_scenario / bare loop    {full / bare:6.2f}x")
+    print(f"  Master.run   / simulate_fmu {loop / med[fmpy_sum]:6.2f}x")
+    print(f"  run_scenario / simulate_fmu {full / med[fmpy_sum]:6.2f}x")
+
+    same = icp_master.shape == icp_bare.shape
+    diff = float(np.max(np.abs(icp_master - icp_bare))) if same else float("inf")
+    print(f"\nICP check (/traces/Phantom.icp of the master vs the bare loop, {icp_bare.size} samples): "
+          f"max |diff| = {diff:.3g} mmHg -> {'agree (< 1e-12)' if diff < 1e-12 else 'DIFFER'}")
+
+    print(f"\ncProfile of one Master.run ({sc.duration:g} s simulated), top 8 by tottime\n"
+          "(the ctypes calls into the FMU count in their caller's tottime):")
+    print(f"  {'tottime':>8} {'cumtime':>8} {'calls':>9}  function")
+    print("\n".join(top_functions(profiler, 8)))
+
+
+if __name__ == "__main__":
+    main()

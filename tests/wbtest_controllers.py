@@ -1,0 +1,69 @@
+"""Controllers used by the tests through `controller: {type: python, class: ...}`."""
+from __future__ import annotations
+
+import numpy as np
+
+
+class Hold:
+    """PD position hold of the motor (a test double for the real controllers)."""
+
+    def __init__(self, target_mm: float = 0.63, kp: float = 1.0, kd: float = 0.01,
+                 command_scale: float = 1.0):
+        self.target, self.kp, self.kd, self.scale = target_mm, kp, kd, command_scale
+        self.measurements = ["Motor.position", "Motor.velocity"]
+        self.actuators = ["Motor.current"]
+        self.log_channels = [("reference_mm", "mm")]
+        self.ticks = 0
+
+    def reset(self, ctx) -> None:
+        self.ticks = 0
+
+    def step(self, t: float, y: np.ndarray, u: np.ndarray, log: np.ndarray) -> None:
+        self.ticks += 1
+        u[0] = self.scale * (self.kp * (self.target - y[0]) - self.kd * y[1])
+        log[0] = self.target
+
+    def summary(self) -> dict:
+        return {"ticks": self.ticks}
+
+
+class Raising(Hold):
+    def __init__(self, after_ticks: int = 50):
+        super().__init__()
+        self.after = after_ticks
+
+    def step(self, t, y, u, log) -> None:
+        super().step(t, y, u, log)
+        if self.ticks > self.after:
+            raise RuntimeError("boom")
+
+
+class Ramp:
+    """Drives the piston position of a balloon directly: a ramp from baseline."""
+
+    def __init__(self, rate_mm_s: float = 1.0, start_mm: float = 0.63):
+        self.rate, self.start = rate_mm_s, start_mm
+        self.measurements = ["Phantom.icp"]
+        self.actuators = ["Balloon.position"]
+        self.log_channels = []
+
+    def reset(self, ctx) -> None:
+        pass
+
+    def step(self, t, y, u, log) -> None:
+        u[0] = self.start + self.rate * t
+
+
+class Echo:
+    """Records what it measured (noise included) in its log channel; commands nothing."""
+
+    def __init__(self):
+        self.measurements = ["Phantom.icp"]
+        self.actuators = []
+        self.log_channels = [("seen_icp", "mmHg")]
+
+    def reset(self, ctx) -> None:
+        pass
+
+    def step(self, t, y, u, log) -> None:
+        log[0] = y[0]

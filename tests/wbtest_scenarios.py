@@ -1,0 +1,61 @@
+"""Scenario texts for the master, fault and batch tests."""
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+from cosim.scenario import Loaded, load_scenario_text
+
+THREE_FMU = """
+name: {name}
+duration: {duration}
+seed: {seed}
+plant:
+  communication_step: 0.001
+  fmus:
+    Motor: {{path: builtin:Motor}}
+    Balloon: {{path: builtin:Balloon}}
+    Phantom: {{path: builtin:Phantom, parameters: {{heart_rate: {hr}}}}}
+  connections:
+    - Balloon.load_force -> Motor.load_force
+    - Motor.position -> Balloon.position
+    - Phantom.icp -> Balloon.icp
+    - Balloon.volume -> Phantom.balloon_volume
+  noise: {{Motor.position: {noise}}}
+controller:
+  type: python
+  class: wbtest_controllers:Hold
+  options: {{target_mm: 1.2}}
+output: {{dir: runs}}
+"""
+
+PARKED = """
+name: {name}
+duration: {duration}
+seed: {seed}
+plant:
+  fmus:
+    Balloon: {{path: builtin:Balloon}}
+    Phantom: {{path: builtin:Phantom, parameters: {{heart_rate: {hr}}}}}
+  connections:
+    - Phantom.icp -> Balloon.icp
+    - Balloon.volume -> Phantom.balloon_volume
+  inputs: {{Balloon.position: 0.63}}
+  noise: {{Phantom.icp: {noise}}}
+controller:
+  type: python
+  class: wbtest_controllers:Echo
+"""
+
+
+def scenario(template: str, base_dir: Path, name: str = "t", duration: float = 2.0,
+             seed: int = 1, hr: float = 60, noise: float = 0.0, extra: str = "") -> Loaded:
+    text = template.format(name=name, duration=duration, seed=seed, hr=hr, noise=noise)
+    return load_scenario_text(text + textwrap.dedent(extra), f"{name}.yaml", base_dir)
+
+
+def write(template: str, path: Path, **kw) -> Path:
+    kw = {"name": path.stem, "duration": 2.0, "seed": 1, "hr": 60, "noise": 0.0} | kw
+    extra = kw.pop("extra", "")
+    path.write_text(template.format(**kw) + textwrap.dedent(extra))
+    return path
