@@ -236,10 +236,12 @@ class Master:
             ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc, self.loaded.base_dir, sc.seed))
         self.initialise()
         recorder.start()
-        bus, wiring, take = self.bus, self.wiring, np.take
+        bus, wiring = self.bus, self.wiring
+        take = bus.take  # the bound method skips numpy's wrapper layer (~0.6 us a call)
+        rec_index, meas_index = self.record_index, self.meas_index
         row = traces.row()
         row[0] = 0.0
-        take(bus, self.record_index, out=row[1:])
+        take(rec_index, out=row[1:])
         if traces.commit():
             recorder.flush()
         saturated = 0
@@ -252,7 +254,7 @@ class Master:
             if k % poll == 0 and stop.reason is not None:
                 raise Interrupted(stop.reason)
             if ctl_stream is not None and k % ticks == 0:
-                take(bus, self.meas_index, out=y)
+                take(meas_index, out=y)
                 if has_noise:
                     rng.standard_normal(out=noise)
                     y += noise * self.noise_std
@@ -279,14 +281,14 @@ class Master:
                     ctl_stream.write()
                     recorder.file.flush()
             for w in wiring:
-                take(bus, w.in_index, out=w.in_port.values)
+                take(w.in_index, out=w.in_port.values)
                 w.in_port.set()
                 w.unit.do_step(t, h)
                 w.out_port.get()
             if (k + 1) % every == 0:
                 row = traces.row()
                 row[0] = (k + 1) * h
-                take(bus, self.record_index, out=row[1:])
+                take(rec_index, out=row[1:])
                 if traces.commit():
                     traces.write()
                     recorder.file.flush()
