@@ -84,9 +84,30 @@ def summarise(f, loaded, limits: dict, wall_time_s: float) -> dict:
                 icp["beat_mean_mmHg"] = float(table["mean"].mean())
                 icp["beat_amp_mmHg"] = float(table["amp"].mean())
     out["icp"] = icp
-    out["tracking"] = {}
+    out["tracking"] = tracking_block(f)
     out["learning"] = {}
     return out
+
+
+def tracking_block(f) -> dict:
+    """NRMSE and MATE of the motor position against the controller's reference, at the
+    controller ticks over the whole run (the paper's definitions, true position)."""
+    ctl, tr = f["controller"], f["traces"]
+    if "reference_mm" not in ctl or "time" not in ctl:
+        return {}
+    act = next((c for c in tr if c.endswith(".position")), None)
+    if act is None:
+        return {}
+    t_ctl, r = ctl["time"][:], ctl["reference_mm"][:]
+    t_tr, y = tr["time"][:], tr[act][:]
+    n = min(len(t_ctl), len(r))
+    idx = np.searchsorted(t_tr, t_ctl[:n] - 1e-9)
+    ok = idx < len(y)
+    r, y = r[:n][ok], y[idx[ok]]
+    if r.size < 2:
+        return {}
+    return {"nrmse_pct": nrmse_pct(r, y), "mate_mm": mate(r, y), "samples": int(r.size),
+            "channel": act}
 
 
 def beat_table(f) -> dict[str, np.ndarray] | None:

@@ -71,7 +71,12 @@ def make_controller(loaded: Loaded):
         return None
     if spec.type == "python":
         return load_python_controller(spec.class_, spec.options)
-    raise ScenarioError(f"{loaded.source}: controller.type: '{spec.type}' is not available")
+    from control.tracking import from_scenario  # the tracking layer: pid, mpc, offset-free mpc
+
+    try:
+        return from_scenario(loaded)
+    except (TypeError, ValueError, OSError) as exc:
+        raise ScenarioError(f"{loaded.source}: controller: {exc}".splitlines()[0]) from None
 
 
 class _Signals:

@@ -147,7 +147,7 @@ class PlantSpec(Strict):
 
 
 class ControllerSpec(Strict):
-    type: Literal["none", "python"] = "none"
+    type: Literal["none", "python", "pid", "mpc", "offset_free_mpc"] = "none"
     period: float = Field(0.01, gt=0.0, le=1.0)
     class_: str | None = Field(None, alias="class", description="module:Class for type python")
     actuator: str = "Motor.current"

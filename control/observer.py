@@ -1,0 +1,137 @@
+"""Disturbance observer for offset-free MPC, and the periodic disturbance memory.
+
+Augmented model (paper eq. augmented_model):
+    [x; d]+ = [[A, B_d], [0, 1]] [x; d] + [B; 0] u,     y = [C, C_d] [x; d]
+Two disturbance models are offered:
+  * "output": B_d = 0, C_d = 1 (the paper's choice): d is an offset on the measured position;
+  * "input":  B_d = B, C_d = 0: d is a current that acts like the input (friction, load).
+The augmented pair must be detectable (Pannocchia & Bemporad 2007):
+    rank [[I - A, -B_d], [C, C_d]] = n + n_d.
+With an exact integrator in A (position = sum of velocity) the output model fails this
+test: a constant position offset and a shifted position state look the same.
+`detectability` reports the smallest singular value of that matrix so the choice can be
+checked on the identified model.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import place_poles
+
+
+class NotDetectable(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class DisturbanceModel:
+    kind: str  # "output" | "input"
+    Bd: np.ndarray  # (n,)
+    Cd: float
+
+    @classmethod
+    def of(cls, kind: str, B: np.ndarray) -> "DisturbanceModel":
+        B = np.asarray(B, float).ravel()
+        if kind == "output":
+            return cls("output", np.zeros_like(B), 1.0)
+        if kind == "input":
+            return cls("input", B.copy(), 0.0)
+        raise ValueError(f"unknown disturbance model '{kind}' (output or input)")
+
+
+def detectability(A: np.ndarray, C: np.ndarray, dm: DisturbanceModel) -> float:
+    """Smallest singular value of [[I-A, -B_d],[C, C_d]] (0: the augmented pair is not detectable)."""
+    n = A.shape[0]
+    M = np.block([[np.eye(n) - A, -dm.Bd.reshape(n, 1)],
+                  [np.asarray(C).reshape(1, n), np.array([[dm.Cd]])]])
+    return float(np.linalg.svd(M, compute_uv=False)[-1])
+
+
+class Observer:
+    """Luenberger observer of [x; d] with poles placed by scipy (pole placement on the dual)."""
+
+    def __init__(self, A, B, C, dm: DisturbanceModel, poles=(0.5, 0.55, 0.6), tol: float = 1e-6):
+        A = np.asarray(A, float)
+        B = np.asarray(B, float).reshape(-1)
+        C = np.asarray(C, float).reshape(1, -1)
+        n = A.shape[0]
+        sv = detectability(A, C, dm)
+        if sv < tol:
+            raise NotDetectable(f"the augmented model with the {dm.kind} disturbance is not "
+                                f"detectable (smallest singular value {sv:.2e}); use the other model")
+        self.Aa = np.block([[A, dm.Bd.reshape(n, 1)], [np.zeros((1, n)), np.ones((1, 1))]])
+        self.Ba = np.concatenate([B, [0.0]])
+        self.Ca = np.concatenate([C.ravel(), [dm.Cd]])
+        res = place_poles(self.Aa.T, self.Ca.reshape(-1, 1), np.asarray(poles, float))
+        self.L = res.gain_matrix.T.ravel()  # Aa - L Ca has the requested poles
+        self.n = n
+        self.dm = dm
+        self.z = np.zeros(n + 1)
+
+    def reset(self, x0) -> None:
+        self.z[:] = 0.0
+        self.z[: self.n] = x0
+
+    def update(self, u: float, y: float) -> None:
+        """One step: z+ = Aa z + Ba u + L (y - Ca z), with the measurement of this tick."""
+        innovation = y - self.Ca @ self.z
+        self.z = self.Aa @ self.z + self.Ba * u + self.L * innovation
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.z[: self.n]
+
+    @property
+    def d(self) -> float:
+        return float(self.z[self.n])
+
+
+class DisturbanceMemory:
+    """d_hat over one heartbeat, indexed by ticks since the trigger.
+
+    `record(phase, d)` stores this period's estimate; at a trigger `new_period()` makes
+    it the memory used for predictions and returns the convergence measure
+    max |d'_k - d_k| over the period. `predict(phase, N, period)` gives d_hat(k+i-T)
+    for i = 0..N-1 (the disturbance acting on u_i), wrapping at the expected period so
+    the preview crosses into the next beat.
+
+    The observer's estimate after the update at tick k has seen y(k), which reflects the
+    disturbance of the step before, and its poles add a lag of their own: the caller
+    records with `phase - lag` so that the memory lines up with the disturbance itself.
+    """
+
+    def __init__(self, capacity: int = 400):
+        self.capacity = capacity
+        self.prev = np.zeros(capacity)
+        self.cur = np.zeros(capacity)
+        self.cur_len = 0
+        self.prev_len = 0
+        self.have_prev = False
+        self.convergence = float("inf")
+
+    def record(self, phase: int, d: float) -> None:
+        if 0 <= phase < self.capacity:
+            self.cur[phase] = d
+            self.cur_len = max(self.cur_len, phase + 1)
+
+    def new_period(self) -> float:
+        n = min(self.cur_len, self.prev_len) if self.have_prev else 0
+        self.convergence = float(np.max(np.abs(self.cur[:n] - self.prev[:n]))) if n else float("inf")
+        # Beyond what the last period covered, hold its final value.
+        if self.cur_len:
+            self.cur[self.cur_len:] = self.cur[self.cur_len - 1]
+        self.prev, self.cur = self.cur, self.prev
+        self.prev_len, self.cur_len = self.cur_len, 0
+        self.have_prev = self.prev_len > 0
+        return self.convergence
+
+    def predict(self, phase: int, N: int, period: int | None, out: np.ndarray, fallback: float) -> None:
+        if not self.have_prev:
+            out[:] = fallback
+            return
+        idx = phase + np.arange(N)
+        if period:
+            idx = idx % max(period, 1)
+        np.minimum(idx, self.prev_len - 1, out=idx)
+        out[:] = self.prev[idx]
