@@ -13,10 +13,18 @@ commands the motor current:
   `bit_s` (a PRBS in the loose sense: seeded numpy Generator, seed = the run's seed), plus
   an optional logarithmic chirp of `chirp_amplitude_a` sweeping `chirp_f0_hz` ->
   `chirp_f1_hz` every `chirp_period_s`.
-* Safety: whenever the measured position leaves `safe_mm` (0.3..2.4 mm) the excitation is
-  dropped and only the hold loop acts; it comes back once the position is again
-  `rearm_margin_mm` inside the limits. The integrator is clamped (anti-windup) and the
-  command is clipped to +-`max_current_a` (the master clamps to the actuator limit too).
+* Safety, in three layers:
+  1. guard band: when the position predicted `lookahead_s` ahead (from the differenced
+     velocity) comes within `guard_mm` of the safe limits, the excitation keeps its
+     amplitude but is turned to push back towards the setpoint;
+  2. speed guard: excitation that would push the piston on faster than `max_speed_mm_s`
+     is dropped for that tick (below the 0.63 mm inflation onset the unloaded motor
+     moves about four times faster per ampere than against the balloon);
+  3. whenever the measured position is outside `safe_mm` (0.3..2.4 mm) the excitation is
+     dropped and only the hold loop acts; it comes back once the position is again
+     `rearm_margin_mm` inside the limits.
+  The integrator is clamped (anti-windup) and the command is clipped to
+  +-`max_current_a` (the master clamps to the actuator limit too).
 
 Log channels: `excitation_A` (the excitation part of the command actually sent) and
 `setpoint_mm`.
@@ -30,11 +38,12 @@ DEFAULT_LEVELS_MM = (1.15, 1.0, 1.3, 0.8, 1.6, 0.7, 1.8, 1.15, 1.45, 0.9, 1.25, 
 
 class PRBSHold:
     def __init__(self, levels_mm=DEFAULT_LEVELS_MM, level_s: float = 5.0, ramp_mm_s: float = 0.5,
-                 amplitude_a: float = 0.5, bit_s: float = 0.02,
+                 amplitude_a: float = 0.4, bit_s: float = 0.01,
                  chirp_amplitude_a: float = 0.0, chirp_f0_hz: float = 0.5,
                  chirp_f1_hz: float = 20.0, chirp_period_s: float = 10.0,
-                 kp: float = 0.5, ki: float = 2.0, kd: float = 0.002,
+                 kp: float = 0.7, ki: float = 3.0, kd: float = 0.002,
                  integral_limit_a: float = 3.0, safe_mm=(0.3, 2.4), rearm_margin_mm: float = 0.1,
+                 guard_mm: float = 0.25, lookahead_s: float = 0.02, max_speed_mm_s: float = 60.0,
                  max_current_a: float = 10.0, settle_s: float = 1.0,
                  measurement: str = "Motor.position", actuator: str = "Motor.current"):
         levels = [float(v) for v in levels_mm]
@@ -46,7 +55,9 @@ class PRBSHold:
         if any(not lo + rearm_margin_mm <= v <= hi - rearm_margin_mm for v in levels):
             raise ValueError(f"levels_mm {levels} must lie inside safe_mm {safe_mm} "
                              f"with the {rearm_margin_mm} mm re-arm margin")
-        for name, v in (("level_s", level_s), ("ramp_mm_s", ramp_mm_s), ("bit_s", bit_s),
+        if guard_mm < 0 or lookahead_s < 0:
+            raise ValueError("guard_mm and lookahead_s must be >= 0")
+        for name, v in (("max_speed_mm_s", max_speed_mm_s), ("level_s", level_s), ("ramp_mm_s", ramp_mm_s), ("bit_s", bit_s),
                         ("chirp_period_s", chirp_period_s), ("max_current_a", max_current_a)):
             if not v > 0:
                 raise ValueError(f"{name} must be > 0, got {v}")
@@ -63,6 +74,7 @@ class PRBSHold:
         self.i_lim = float(integral_limit_a)
         self.safe = (lo, hi)
         self.margin = float(rearm_margin_mm)
+        self.guard, self.lookahead, self.v_max = float(guard_mm), float(lookahead_s), float(max_speed_mm_s)
         self.u_max = float(max_current_a)
         self.settle_s = float(settle_s)
         self.measurements = [measurement]
@@ -83,6 +95,7 @@ class PRBSHold:
         self.sign = 1.0
         self.armed = True
         self.ticks_unsafe = 0
+        self.ticks_guarded = 0
         self.ticks_excited = 0
         self.max_abs_u = 0.0
 
@@ -129,7 +142,15 @@ class PRBSHold:
         exc = 0.0
         if self.armed and t >= self.settle_s:
             exc = self.amp * self.sign + self._chirp(t)
-            self.ticks_excited += 1
+            ahead = pos + vel * self.lookahead
+            if ahead < lo + self.guard or ahead > hi - self.guard:  # 1. push back inwards
+                inward = 1.0 if ahead < lo + self.guard else -1.0
+                exc = inward * abs(exc)
+                self.ticks_guarded += 1
+            elif abs(vel) > self.v_max and exc * vel > 0:  # 2. not faster
+                exc = 0.0
+                self.ticks_guarded += 1
+            self.ticks_excited += exc != 0.0
         cmd = float(np.clip(u_hold + exc, -self.u_max, self.u_max))
         u[0] = cmd
         log[0] = cmd - float(np.clip(u_hold, -self.u_max, self.u_max))
@@ -138,4 +159,4 @@ class PRBSHold:
 
     def summary(self) -> dict:
         return {"ticks": self.k + 1, "ticks_excited": self.ticks_excited,
-                "ticks_outside_safe_limits": self.ticks_unsafe, "max_abs_current_a": self.max_abs_u}
+                "ticks_guarded": self.ticks_guarded, "ticks_outside_safe_limits": self.ticks_unsafe, "max_abs_current_a": self.max_abs_u}

@@ -81,8 +81,14 @@ class CondensedMPC:
         # Simple bounds first (DAQP convention: the first nz entries of the bounds).
         self.bu = np.concatenate([np.full(N, limits.u[1]), np.full(2 * N, 1e30), np.zeros(4 * N)])
         self.bl = np.concatenate([np.full(N, limits.u[0]), np.zeros(2 * N), np.zeros(4 * N)])
+        # Rows [Gp,-I] and [Gv,-I] carry only an upper bound, [Gp,+I] and [Gv,+I] only a lower.
         inf = 1e30
-        self._rows_hi = np.array([1.0, inf, 1.0, inf])  # which row blocks carry an upper bound
+        g = 3 * N
+        self.bl[g:g + N] = -inf
+        self.bu[g + N:g + 2 * N] = inf
+        self.bl[g + 2 * N:g + 3 * N] = -inf
+        self.bu[g + 3 * N:] = inf
+        self._g = np.zeros(N)
         self.solver = solver
         self.failures = 0
         self.last_u = np.zeros(N)
@@ -94,33 +100,27 @@ class CondensedMPC:
         elif solver != "osqp":
             raise ValueError(f"unknown QP solver '{solver}' (daqp or osqp)")
 
-    def _bounds(self, x0: np.ndarray, w_pos: np.ndarray, w_vel: np.ndarray) -> None:
-        N, lim = self.N, self.limits
-        off_p = self.phi_p @ x0 + w_pos
-        off_v = self.phi_v @ x0 + w_vel
-        inf = 1e30
-        g = 3 * N
-        self.bu[g:g + N] = lim.pos[1] - off_p
-        self.bl[g:g + N] = -inf
-        self.bu[g + N:g + 2 * N] = inf
-        self.bl[g + N:g + 2 * N] = lim.pos[0] - off_p
-        self.bu[g + 2 * N:g + 3 * N] = lim.vel[1] - off_v
-        self.bl[g + 2 * N:g + 3 * N] = -inf
-        self.bu[g + 3 * N:] = inf
-        self.bl[g + 3 * N:] = lim.vel[0] - off_v
-
     def qp(self, x0, r, w_pos=None, w_vel=None):
         """(H, f, A, bl, bu) of the QP for this tick (also for checking against other solvers).
 
         r: reference r_{k+1..k+N} [mm]; w_pos/w_vel: the predicted effect of the
-        disturbance on position/velocity (and the output offset C_d d for position)."""
-        N = self.N
+        disturbance on position/velocity (and the output offset C_d d for position).
+        Only the linear term and the bounds of the state rows change from tick to tick."""
+        N, lim = self.N, self.limits
         x0 = np.asarray(x0, float)
-        w_pos = np.zeros(N) if w_pos is None else w_pos
-        w_vel = np.zeros(N) if w_vel is None else w_vel
-        e = np.asarray(r, float) - self.phi_p @ x0 - w_pos
-        self.f[:N] = -2.0 * (self.gam_p.T @ e)
-        self._bounds(x0, w_pos, w_vel)
+        off_p = self.phi_p @ x0
+        off_v = self.phi_v @ x0
+        if w_pos is not None:
+            off_p += w_pos
+        if w_vel is not None:
+            off_v += w_vel
+        np.dot(self.gam_p.T, np.asarray(r, float) - off_p, out=self._g)
+        np.multiply(self._g, -2.0, out=self.f[:N])
+        g = 3 * N
+        np.subtract(lim.pos[1], off_p, out=self.bu[g:g + N])
+        np.subtract(lim.pos[0], off_p, out=self.bl[g + N:g + 2 * N])
+        np.subtract(lim.vel[1], off_v, out=self.bu[g + 2 * N:g + 3 * N])
+        np.subtract(lim.vel[0], off_v, out=self.bl[g + 3 * N:])
         return self.H, self.f, self.Ac, self.bl, self.bu
 
     def solve(self, x0, r, w_pos=None, w_vel=None) -> tuple[float, int]:

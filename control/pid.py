@@ -2,14 +2,17 @@
 and anti-windup by conditional integration (the integrator stops while saturated in
 the direction of the error).
 
-Tuning rule (`simc_tuning`): the identified model is a damped double integrator,
-G(s) = b / (s (s + a)) = k' / (s (tau s + 1)) with k' = b/a and tau = 1/a. Skogestad's
-SIMC rule for an integrating process with lag (Skogestad 2003, J. Process Control 13),
-with an effective delay theta (half a sample for the zero-order hold plus one sample of
-computation) and a closed-loop time constant tau_c, gives the series PID
-    Kc = 1 / (k' (tau_c + theta)),  tau_I = 4 (tau_c + theta),  tau_D = tau.
-A conservative tau_c (default 0.1 s, several times theta) keeps the loop calm under
-changing conditions, as the paper's baseline was: it lags the 60 ms ramps by design.
+Tuning rule (`simc_tuning`, Skogestad's SIMC rules, J. Process Control 13, 2003), from
+the identified continuous model x'' = -k x - a x' + b u with an effective delay theta
+(half a sample for the zero-order hold plus one sample of computation) and a
+closed-loop time constant tau_c:
+  * k > 0 (the balloon's spring, a second-order lag G = K/((t1 s+1)(t2 s+1)), K = b/k):
+        Kc = t1 / (K (tau_c + theta)),  tau_I = min(t1, 4 (tau_c + theta)),  tau_D = t2;
+  * k = 0 (a damped integrator, G = k'/(s (t s + 1)), k' = b/a):
+        Kc = 1 / (k' (tau_c + theta)),  tau_I = 4 (tau_c + theta),  tau_D = t.
+These are series-form gains, converted to the parallel form used here. A conservative
+tau_c (default 0.1 s, several times theta) keeps the loop calm under changing
+conditions, as the paper's baseline was: it lags the 60 ms ramps by design.
 """
 from __future__ import annotations
 
@@ -38,14 +41,22 @@ def damped_integrator(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[float, f
     return a, b
 
 
-def simc_tuning(a: float, b: float, dt: float, tau_c: float = 0.1) -> PIDGains:
-    """Series SIMC gains converted to the parallel form used by `PID`."""
-    k_int = b / a
-    tau = 1.0 / a
+def simc_tuning(a: float, b: float, dt: float, tau_c: float = 0.1, k: float = 0.0) -> PIDGains:
+    """SIMC gains for x'' = -k x - a x' + b u, converted to the parallel form used by `PID`."""
     theta = 1.5 * dt
-    kc = 1.0 / (k_int * (tau_c + theta))
-    ti = 4.0 * (tau_c + theta)
-    td = tau
+    if k > 0.0:
+        disc = a * a - 4.0 * k
+        if disc <= 0.0:
+            raise ValueError("an underdamped identified model: SIMC's second-order rule does not apply")
+        p1, p2 = (a - np.sqrt(disc)) / 2.0, (a + np.sqrt(disc)) / 2.0  # poles -p1, -p2
+        t1, t2, gain = 1.0 / p1, 1.0 / p2, b / k
+        kc = t1 / (gain * (tau_c + theta))
+        ti = min(t1, 4.0 * (tau_c + theta))
+        td = t2
+    else:
+        kc = 1.0 / ((b / a) * (tau_c + theta))
+        ti = 4.0 * (tau_c + theta)
+        td = 1.0 / a
     # series -> parallel: Kp = Kc (1 + td/ti), Ti = ti + td, Td = ti td / (ti + td)
     f = 1.0 + td / ti
     return PIDGains(kp=kc * f, ti=ti * f, td=td / f, tf=max(td / f / 10.0, dt))

@@ -29,6 +29,14 @@ class PulseShape:
                 raise ValueError(f"pulse {name} must be >= 0, got {getattr(self, name)}")
         if min(self.rise_s, self.fall_s) <= 0.0:
             raise ValueError("pulse rise_s and fall_s must be > 0")
+        # The pulse is piecewise linear through these knots; computed once, since the
+        # controller evaluates it every tick (frozen dataclass: set via object.__setattr__).
+        b = self.baseline_mm
+        t = np.cumsum([0.0, self.delay_s, self.rise_s, self.up_s, self.fall_s,
+                       self.down_s / 2, self.down_s / 2])
+        y = np.array([b, b, b + self.magnitude_mm, b + self.magnitude_mm, b,
+                      b - self.neg_magnitude_mm, b])
+        object.__setattr__(self, "_knots", (t, y, list(zip(t[:-1], t[1:], y[:-1], y[1:]))))
 
     @property
     def length_s(self) -> float:
@@ -45,12 +53,11 @@ class PulseShape:
 
     def position(self, since_trigger_s):
         """Reference position [mm] at the given time(s) since the trigger (<0: baseline)."""
-        s = np.asarray(since_trigger_s, dtype=float)
-        knots_t = np.cumsum([0.0, self.delay_s, self.rise_s, self.up_s, self.fall_s,
-                             self.down_s / 2, self.down_s / 2])
-        b = self.baseline_mm
-        knots_y = [b, b, self.peak_mm, self.peak_mm, b, self.trough_mm, b]
-        # np.interp needs increasing knots: zero-length segments (up_s = 0) are fine as
-        # repeated abscissae only if ordered, which cumsum of non-negatives guarantees.
-        y = np.interp(s, knots_t, knots_y, left=b, right=b)
-        return float(y) if y.ndim == 0 else y
+        t, y, segments = self._knots
+        if np.ndim(since_trigger_s) == 0:
+            s = float(since_trigger_s)
+            for t0, t1, y0, y1 in segments:
+                if t0 <= s < t1:
+                    return y0 + (y1 - y0) * (s - t0) / (t1 - t0)
+            return self.baseline_mm
+        return np.interp(since_trigger_s, t, y, left=self.baseline_mm, right=self.baseline_mm)

@@ -42,8 +42,8 @@ class Period:
 class TrackingController:
     def __init__(self, kind: str, model: IdentifiedModel, shape: PulseShape,
                  horizon: int = 15, disturbance: str = "input",
-                 observer_poles=(0.6, 0.65, 0.7), state_poles=(0.5, 0.55),
-                 periodic_memory: bool = True, memory_lag: int = 1, pid_tau_c: float = 0.1,
+                 observer_poles=(0.1, 0.15, 0.2), state_poles=(0.5, 0.55),
+                 periodic_memory: bool = True, memory_lag: int = 2, pid_tau_c: float = 0.1,
                  limits: Limits = Limits(), measurements=("Motor.position", "Phantom.ecg"),
                  actuator: str = "Motor.current", dt: float = 0.01, solver: str = "daqp"):
         if kind not in ("pid", "mpc", "offset_free_mpc"):
@@ -67,17 +67,23 @@ class TrackingController:
         self.memory_lag = memory_lag
         self.detect_sv = None
         if kind == "pid":
-            a, b = damped_integrator(A, B, dt)
-            self.pid = PID(simc_tuning(a, b, dt, pid_tau_c), dt, limits.u)
+            if model.a is not None and model.b is not None:
+                a, b, k = model.a, model.b, model.k or 0.0
+            else:
+                (a, b), k = damped_integrator(A, B, dt), 0.0
+            self.pid_gains = simc_tuning(a, b, dt, pid_tau_c, k)
+            self.pid = PID(self.pid_gains, dt, limits.u)
         else:
             self.mpc = CondensedMPC(A, B, horizon, limits, solver=solver)
             if kind == "offset_free_mpc":
                 self.dm = DisturbanceModel.of(disturbance, B)
                 self.detect_sv = detectability(A, C, self.dm)
                 self.obs = Observer(A, B, C, self.dm, observer_poles)
-            else:  # plain state observer: the augmented form with d pinned at zero
+            else:  # plain state observer, with the nominal bias as a known input
                 self.dm = DisturbanceModel.of("input", B)
                 self.obs = _StateObserver(A, B, C, state_poles)
+                self.obs.bias = model.bias_at(shape.baseline_mm)
+        self.d_nominal = model.bias_at(shape.baseline_mm)
         self.memory = DisturbanceMemory(capacity=int(round(3.0 / dt)))
         self.on_period: Callable[[Period], None] | None = None
         self._r = np.zeros(horizon)
@@ -99,6 +105,8 @@ class TrackingController:
             self.pid.reset()
         else:
             self.obs.reset(np.array([self.shape.baseline_mm, 0.0]))
+            if self.kind == "offset_free_mpc" and self.dm.kind == "input":
+                self.obs.z[-1] = self.d_nominal  # start the estimate at the identified bias
 
     def step(self, t: float, y: np.ndarray, u: np.ndarray, log: np.ndarray) -> None:
         self.k += 1
@@ -125,8 +133,10 @@ class TrackingController:
                 else:
                     w_pos, w_vel = self.mpc.gam_p @ self._d, self.mpc.gam_v @ self._d
                 cmd, status = self.mpc.solve(x0, self._r, w_pos, w_vel)
-            else:
-                cmd, status = self.mpc.solve(x0, self._r)
+            else:  # no observer: the identified nominal input bias, fixed
+                self._d[:] = self.d_nominal
+                cmd, status = self.mpc.solve(x0, self._r, self.mpc.gam_p @ self._d,
+                                             self.mpc.gam_v @ self._d)
             self.obs.update(cmd, pos)
             if self.kind == "offset_free_mpc" and phase >= 0:
                 self.memory.record(phase - self.memory_lag, self.obs.d)
@@ -197,12 +207,13 @@ class _StateObserver:
         self.A, self.B, self.C = np.asarray(A), np.asarray(B).ravel(), np.asarray(C).ravel()
         self.L = place_poles(self.A.T, self.C.reshape(-1, 1), np.asarray(poles)).gain_matrix.T.ravel()
         self.z = np.zeros(2)
+        self.bias = 0.0
 
     def reset(self, x0) -> None:
         self.z = np.array(x0, float)
 
     def update(self, u: float, y: float) -> None:
-        self.z = self.A @ self.z + self.B * u + self.L * (y - self.C @ self.z)
+        self.z = self.A @ self.z + self.B * (u + self.bias) + self.L * (y - self.C @ self.z)
 
     @property
     def x(self) -> np.ndarray:
@@ -210,7 +221,7 @@ class _StateObserver:
 
     @property
     def d(self) -> float:
-        return 0.0
+        return self.bias
 
 
 def from_scenario(loaded) -> TrackingController:

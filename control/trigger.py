@@ -20,8 +20,8 @@ Differences from the 1985 paper, and why:
   signal, which come about half a window (75 ms) after the QRS. A trigger has to be
   early, so a beat is detected on the tick the integrated signal crosses the threshold
   upwards. The peak that follows is still found, and it is what updates SPKI, as in the
-  paper. At 100 Hz this gives a latency of 20-30 ms after the R peak on the phantom's ECG
-  (see benchmarks/qrs_detector.py).
+  paper. At 100 Hz this gives a latency of 27-37 ms after the R peak on the phantom's
+  clean ECG, at most 40 ms with 0.1 mV of noise (benchmarks/qrs_detector.py).
 * **100 Hz, not 200 Hz.** The controller runs at 100 Hz, so the filters are designed for
   `fs` with scipy instead of the paper's integer filters for 200 Hz. The derivative is a
   first difference: half a sample of delay, against the two samples of the five-point
@@ -38,18 +38,25 @@ Differences from the 1985 paper, and why:
   as in the paper. It updates SPKI (so the threshold follows a falling QRS amplitude),
   but update() does not return True for it: it is several hundred ms old, too late to
   trigger on.
+* **Re-learning.** If not even the search-back finds a beat for `relearn_s` (5 s), e.g.
+  because the QRS amplitude fell below about a third at once (its energy below half the
+  threshold), or because an artifact in the learning window set SPKI far too high, the
+  thresholds are learnt again from the next `learn_s` of signal. The paper has no such
+  rule; without it such a detector would stay blind for ever.
 * **No T-wave slope test.** The 5-15 Hz band and the 250 ms refractory period are enough
   to reject the phantom's T waves; the paper's slope comparison is omitted.
 
 The band-pass filter is applied with a hand-written transposed direct-form II update on
-Python floats: benchmarks/qrs_detector.py measures it at about 1 us per sample against
-about 15 us for scipy.signal.lfilter called per sample with zi (array set-up dominates).
+Python floats: benchmarks/qrs_detector.py measures it at 0.4 us per sample against 4.3 us
+for scipy.signal.lfilter called per sample with zi (its array handling dominates), and the
+whole update() at about 1.1 us mean, 1.7 us p99.
 """
 from __future__ import annotations
 
 from collections import deque
 from collections.abc import Sequence
 from statistics import median
+from typing import Any
 
 import numpy as np
 from scipy.signal import butter
@@ -61,6 +68,7 @@ _SEARCHBACK_WEIGHT = 0.25
 _THRESHOLD_FRACTION = 0.25
 # A beat missing for this many RR intervals triggers the search-back (P&T's RR missed limit).
 _RR_MISSED = 1.66
+_INF = float("inf")
 
 
 class QRSDetector:
@@ -77,18 +85,29 @@ class QRSDetector:
         Order 1 detects about 10 ms earlier but passes more noise above 15 Hz, which the
         derivative amplifies; order 2 gives a 1.2-1.5x better QRS-to-noise ratio.
     rr_history: number of recent RR intervals used for `rr_s`.
+    relearn_s: with no beat at all (trigger or search-back) for this long [s], the
+        detector learns its thresholds again (None: never). It must exceed 1.66 times the
+        longest RR interval, so that the search-back has had its chance first.
+
+    Read-only attributes for logging: `spki`, `npki` and `threshold` (integrated-signal
+    units, mV^2 per sample), `n_detections`, `n_searchback` (missed beats found late)
+    and `n_relearn`.
     """
 
     def __init__(self, fs: float = 100.0, refractory_s: float = 0.25,
                  band_hz: Sequence[float] = (5.0, 15.0), window_s: float = 0.15,
-                 learn_s: float = 2.0, *, order: int = 2, rr_history: int = 8) -> None:
+                 learn_s: float = 2.0, *, order: int = 2, rr_history: int = 8,
+                 relearn_s: float | None = 5.0) -> None:
         lo, hi = (float(f) for f in band_hz)
         if not fs > 0.0:
             raise ValueError(f"fs must be > 0, got {fs}")
         if not 0.0 < lo < hi < fs / 2.0:
-            raise ValueError(f"band_hz must satisfy 0 < low < high < fs/2 = {fs / 2}, got {band_hz}")
+            raise ValueError(f"band_hz must satisfy 0 < low < high < fs/2 = {fs / 2}, "
+                             f"got {band_hz}")
         if not refractory_s >= 0.0 or not window_s > 0.0 or not learn_s > 0.0:
             raise ValueError("refractory_s must be >= 0, window_s and learn_s > 0")
+        if relearn_s is not None and not relearn_s > 0.0:
+            raise ValueError(f"relearn_s must be > 0 or None, got {relearn_s}")
         if order < 1 or rr_history < 1:
             raise ValueError("order and rr_history must be >= 1")
         self.fs = float(fs)
@@ -97,6 +116,7 @@ class QRSDetector:
         self.window_s = float(window_s)
         self.learn_s = float(learn_s)
         self.order = int(order)
+        self.relearn_s = relearn_s
         b, a = butter(self.order, [lo, hi], btype="bandpass", fs=self.fs)
         # Plain Python floats: arithmetic on numpy scalars is several times slower.
         self._b = [float(v / a[0]) for v in b]
@@ -104,6 +124,7 @@ class QRSDetector:
         self._n_win = max(1, round(window_s * fs))
         self._n_refractory = round(refractory_s * fs)
         self._n_learn = max(1, round(learn_s * fs))
+        self._n_relearn = round(relearn_s * fs) if relearn_s is not None else None
         self._rr_history = int(rr_history)
         self.reset()
 
@@ -111,26 +132,33 @@ class QRSDetector:
     def reset(self) -> None:
         """Forget everything: filter states, thresholds, beat history; learn again."""
         self._n = -1  # index of the current sample
+        self._x_last = 0.0  # last finite input sample
         self._z = [0.0] * (len(self._a) - 1)  # band-pass state (transposed DF-II)
         self._x_prev = 0.0  # band-passed sample before, for the derivative
         self._ring = [0.0] * self._n_win  # squared derivative, last window
         self._ring_i = 0
         self._y1 = 0.0  # integrated signal one and two samples back
         self._y2 = 0.0
-        self._learning: list[float] | None = []  # integrated samples of the learning phase
         self.spki = 0.0
         self.npki = 0.0
-        self.threshold = float("inf")
-        self._last_beat_n: int | None = None  # sample of the last detection (trigger or search-back)
-        self._last_trigger_t: float | None = None  # interpolated crossing time of the last trigger
-        self._in_qrs = False  # between a trigger and the end of its lobe
-        self._qrs_peak = 0.0
-        self._cand_peak = 0.0  # largest noise peak since the last beat (search-back)
-        self._cand_n = -1
         self._rr: deque[float] = deque(maxlen=self._rr_history)
         self._rr_est: float | None = None
         self.n_detections = 0
         self.n_searchback = 0
+        self.n_relearn = 0
+        self._start_learning()
+
+    def _start_learning(self) -> None:
+        """Enter the learning phase; the filters and the RR history are kept."""
+        self._learning: list[float] | None = []  # integrated samples of the learning phase
+        self.threshold = float("inf")
+        self._last_beat_n: int | None = None  # refractory and search-back are timed from it
+        self._last_found_n = 0  # last trigger or search-back beat, for the re-learning
+        self._last_trigger_t: float | None = None  # interpolated crossing of the last trigger
+        self._in_qrs = False  # between a trigger and the end of its lobe
+        self._qrs_peak = 0.0
+        self._cand_peak = 0.0  # largest noise peak since the last beat (search-back)
+        self._cand_n = -1
 
     @property
     def rr_s(self) -> float | None:
@@ -144,13 +172,8 @@ class QRSDetector:
 
     @property
     def learning(self) -> bool:
-        """True while the detector is still in its learning phase (no detections yet)."""
+        """True while the detector is in a learning phase (no detections)."""
         return self._learning is not None
-
-    @property
-    def time_s(self) -> float:
-        """Time of the last sample given to update(), from the first one after reset [s]."""
-        return self._n / self.fs
 
     # ------------------------------------------------------------------ update
     def update(self, ecg_mV: float) -> bool:
@@ -158,6 +181,11 @@ class QRSDetector:
         self._n += 1
         n = self._n
         x = float(ecg_mV)
+        # A non-finite sample (a dropout) would poison the filter states for good: hold
+        # the last good sample instead. The chained comparison is false for nan and inf.
+        if not -_INF < x < _INF:
+            x = self._x_last
+        self._x_last = x
         # 1. Band-pass, transposed direct-form II.
         b, a, z = self._b, self._a, self._z
         f = b[0] * x + z[0]
@@ -165,8 +193,8 @@ class QRSDetector:
         for i in range(last):
             z[i] = b[i + 1] * x - a[i + 1] * f + z[i + 1]
         z[last] = b[last + 1] * x - a[last + 1] * f
-        # 2.-4. Derivative, squaring, moving-window integration. Summing the 15-sample
-        # window each time is as cheap as a running sum and cannot drift.
+        # 2.-4. Derivative, squaring, moving-window integration. Summing the whole window
+        # (15 samples) each time is as cheap as a running sum and cannot drift.
         d = f - self._x_prev
         self._x_prev = f
         ring = self._ring
@@ -177,6 +205,13 @@ class QRSDetector:
         self._y1, self._y2 = y, y1
 
         if self._learning is not None:
+            self._learn(y)
+            return False
+        if self._n_relearn is not None and n - self._last_found_n > self._n_relearn:
+            # Nothing found for relearn_s, not even by the search-back: the thresholds
+            # no longer fit the signal (e.g. the QRS amplitude fell below a third).
+            self.n_relearn += 1
+            self._start_learning()
             self._learn(y)
             return False
 
@@ -226,6 +261,7 @@ class QRSDetector:
         self.spki, self.npki = spki, npki
         self._set_threshold()
         self._learning = None
+        self._last_found_n = self._n
 
     def _set_threshold(self) -> None:
         self.threshold = self.npki + _THRESHOLD_FRACTION * (self.spki - self.npki)
@@ -240,7 +276,7 @@ class QRSDetector:
             self._rr.append(t_cross - self._last_trigger_t)
             self._rr_est = median(self._rr)
         self._last_trigger_t = t_cross
-        self._last_beat_n = n
+        self._last_beat_n = self._last_found_n = n
         self._in_qrs = True
         self._qrs_peak = y
         self._cand_peak, self._cand_n = 0.0, -1
@@ -252,11 +288,11 @@ class QRSDetector:
             self.spki = (_SEARCHBACK_WEIGHT * self._cand_peak
                          + (1.0 - _SEARCHBACK_WEIGHT) * self.spki)
             self._set_threshold()
-            self._last_beat_n = self._cand_n
+            self._last_beat_n = self._last_found_n = self._cand_n
             self.n_searchback += 1
         else:
-            # Nothing to find: restart the wait from now so the search is not repeated
-            # every tick.
+            # Nothing to find: restart the wait from now so that the search is not
+            # repeated every tick.
             self._last_beat_n = self._n
         # The next trigger's RR interval would span the missed beat: do not record it.
         self._last_trigger_t = None
@@ -265,7 +301,7 @@ class QRSDetector:
 
 def match_beats(true_times: Sequence[float] | np.ndarray,
                 detected_times: Sequence[float] | np.ndarray, tolerance_s: float,
-                window: tuple[float, float] | None = None) -> dict:
+                window: tuple[float, float] | None = None) -> dict[str, Any]:
     """Match detections to true beats one to one, each within `tolerance_s` of its beat.
 
     Each true beat, in time order, takes the closest still unmatched detection within the

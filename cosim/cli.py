@@ -111,10 +111,32 @@ def cmd_batch(args) -> int:
     return 0
 
 
+def cmd_identify(args) -> int:
+    from control.sysid import identify_run
+
+    from .runner import RunFailed, run_scenario
+
+    loaded = load_scenario(args.scenario)
+    bar, update = _progress_bar(loaded.scenario.duration, f"identify {loaded.scenario.name}")
+    try:
+        summary = run_scenario(loaded, Path(args.runs) if args.runs else None, progress=update)
+    except RunFailed as exc:
+        bar.close()
+        print(f"icpwb: error: {exc}", file=sys.stderr)
+        return EXIT_INTERRUPTED if exc.status == "interrupted" else EXIT_FAILED
+    bar.close()
+    model = identify_run(summary["run_file"])
+    out = Path(args.out) if args.out else Path(summary["run_file"]).parent / "model.json"
+    model.save(out)
+    print(model.summary() if hasattr(model, "summary") else model)
+    print(f"model written to {out}")
+    return 0
+
+
 def cmd_report(args) -> int:
     from .report import make_report
 
-    made = make_report(Path(args.run), Path(args.out) if args.out else None)
+    made = make_report([Path(r) for r in args.run], Path(args.out) if args.out else None)
     for p in made:
         print(p)
     return 0
@@ -155,9 +177,15 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--out", help="output folder (default: each scenario's output.dir)")
     batch.set_defaults(func=cmd_batch)
 
-    rep = sub.add_parser("report", help="figures and tables of a run file")
-    rep.add_argument("run", help="RUN.h5")
-    rep.add_argument("--out", help="output folder (default: <run folder>/report)")
+    ident = sub.add_parser("identify", help="excite the motor and fit the MPC's (A, B) model")
+    ident.add_argument("scenario", help="an excitation scenario, e.g. scenarios/identify.yaml")
+    ident.add_argument("--out", help="model file (default: <run folder>/model.json)")
+    ident.add_argument("--runs", help="where the excitation run goes (default: its output.dir)")
+    ident.set_defaults(func=cmd_identify)
+
+    rep = sub.add_parser("report", help="figures and tables of a run file, or of several side by side")
+    rep.add_argument("run", nargs="+", help="RUN.h5 (several: a comparison, e.g. Fig. 4 / Table II)")
+    rep.add_argument("--out", help="output folder (default: <run folder>/report, or ../comparison)")
     rep.set_defaults(func=cmd_report)
 
     fmu = sub.add_parser("fmu", help="build or check FMUs").add_subparsers(dest="fmu_cmd", required=True)

@@ -86,21 +86,106 @@ def summary_table(run: Path, out: Path) -> list[Path]:
     return [md]
 
 
-FIGURES = [traces_figure]  # later layers append their own (tracking, learning)
+def _controller(f, name: str) -> np.ndarray | None:
+    ctl = f["controller"]
+    return ctl[name][:] if name in ctl else None
 
 
-def make_report(run: Path, out: Path | None = None) -> list[Path]:
-    run = Path(run)
-    if not run.is_file():
-        raise FileNotFoundError(f"{run}: no such run file")
-    out = Path(out) if out else run.parent / "report"
-    out.mkdir(parents=True, exist_ok=True)
+def tracking_figure(runs: list[tuple[str, object]], out: Path) -> list[Path]:
+    """The paper's Fig. 4: position (top) and current (bottom) of each controller
+    against the reference, one column per run."""
+    plt = _plt()
+    cols = [(label, f) for label, f in runs if _controller(f, "reference_mm") is not None]
+    if not cols:
+        return []
+    fig, axes = plt.subplots(2, len(cols), sharex=True, sharey="row", figsize=(4.2 * len(cols), 5),
+                             squeeze=False)
+    for j, (label, f) in enumerate(cols):
+        t = _controller(f, "time")
+        r = _controller(f, "reference_mm")
+        pos = f["traces"]["Motor.position"][:] if "Motor.position" in f["traces"] else None
+        cur = next((_controller(f, k) for k in f["controller"] if k.startswith("command.")), None)
+        ax = axes[0, j]
+        ax.plot(t, r, color="0.5", lw=1.2, label="reference")
+        if pos is not None:
+            ax.plot(f["traces"]["time"][:], pos, lw=0.9, label="position")
+        ax.set_title(label, fontsize=9)
+        ax.grid(alpha=0.3)
+        axes[1, j].plot(t, cur, lw=0.8, color="C3")
+        axes[1, j].grid(alpha=0.3)
+        axes[1, j].set_xlabel("time [s]")
+    axes[0, 0].set_ylabel("motor position [mm]")
+    axes[1, 0].set_ylabel("motor current [A]")
+    axes[0, 0].legend(fontsize=8, loc="upper right")
+    t_end = min(float(_controller(f, "time")[-1]) for _, f in cols)
+    axes[0, 0].set_xlim(max(0.0, t_end - 3.0), t_end)  # the last three beats, as in Fig. 4
+    paths = _save(fig, out, "tracking")
+    plt.close(fig)
+    return paths
+
+
+def tracking_table(runs: list[tuple[str, Path]], out: Path) -> list[Path]:
+    """Table II: NRMSE and MATE per run, from each run's summary.json."""
+    rows = []
+    for label, run in runs:
+        s = json.loads((run.parent / "summary.json").read_text()) if (run.parent / "summary.json").exists() else {}
+        tr = s.get("tracking") or {}
+        if "nrmse_pct" in tr:
+            rows.append((label, tr["nrmse_pct"], tr["mate_mm"],
+                         (s.get("constraint_violations") or {})))
+    if not rows:
+        return []
+    md, csv = out / "tracking.md", out / "tracking.csv"
+    lines = ["| controller | NRMSE [%] | max. error [mm] | violations (pos/vel/cur) |", "|---|---:|---:|---|"]
+    for label, nrmse, mate_mm, cv in rows:
+        lines.append(f"| {label} | {nrmse:.1f} | {mate_mm:.3f} | {cv.get('position')}/"
+                     f"{cv.get('velocity')}/{cv.get('current')} |")
+    md.write_text("\n".join(lines) + "\n")
+    csv.write_text("run,nrmse_pct,mate_mm\n" + "".join(f"{l},{n:.4f},{m:.5f}\n" for l, n, m, _ in rows))
+    return [md, csv]
+
+
+FIGURES = [traces_figure]  # per-run figures; later layers append their own
+COMPARISONS = [tracking_figure]  # figures over several runs
+
+
+def make_report(runs: list[Path] | Path, out: Path | None = None) -> list[Path]:
+    """Figures and tables of one run, or of several runs side by side (Fig. 4, Table II)."""
+    runs = [Path(r) for r in (runs if isinstance(runs, (list, tuple)) else [runs])]
+    for run in runs:
+        if not run.is_file():
+            raise FileNotFoundError(f"{run}: no such run file")
     made: list[Path] = []
-    with open_run(run) as f:
-        if "traces" not in f or "time" not in f["traces"]:
-            raise ValueError(f"{run}: not a workbench run file (no /traces/time)")
-        for fig in FIGURES:
-            made += fig(f, out)
-        made += beats_tables(f, out)
-    made += summary_table(run, out)
+    if len(runs) == 1:
+        run = runs[0]
+        out = Path(out) if out else run.parent / "report"
+        out.mkdir(parents=True, exist_ok=True)
+        with open_run(run) as f:
+            _check(f, run)
+            for fig in FIGURES:
+                made += fig(f, out)
+            made += tracking_figure([(run.parent.name, f)], out)
+            made += beats_tables(f, out)
+        made += summary_table(run, out)
+        made += tracking_table([(run.parent.name, run)], out)
+        return made
+    out = Path(out) if out else runs[0].parent.parent / "comparison"
+    out.mkdir(parents=True, exist_ok=True)
+    files = [open_run(r) for r in runs]
+    try:
+        labelled = []
+        for run, f in zip(runs, files):
+            _check(f, run)
+            labelled.append((run.parent.name, f))
+        for fig in COMPARISONS:
+            made += fig(labelled, out)
+    finally:
+        for f in files:
+            f.close()
+    made += tracking_table([(r.parent.name, r) for r in runs], out)
     return made
+
+
+def _check(f, run: Path) -> None:
+    if "traces" not in f or "time" not in f["traces"]:
+        raise ValueError(f"{run}: not a workbench run file (no /traces/time)")

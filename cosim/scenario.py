@@ -267,8 +267,13 @@ class Scenario(Strict):
 
 
 # ------------------------------------------------------------------------------------
+def _one_line(text: str) -> str:
+    """Errors are one line: control characters from user keys and values are escaped."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def _loc(loc: tuple) -> str:
-    return ".".join(str(p) for p in loc)
+    return ".".join(_one_line(str(p)) for p in loc)
 
 
 def _explain(err: ValidationError, source: str) -> ScenarioError:
@@ -279,7 +284,7 @@ def _explain(err: ValidationError, source: str) -> ScenarioError:
         msg = "unknown key"
     more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
     where = f"{_loc(first['loc'])}: " if first["loc"] else ""
-    return ScenarioError(f"{source}: {where}{msg}{more}")
+    return ScenarioError(f"{source}: {where}{_one_line(msg)}{more}")
 
 
 def parse_scenario(data: Any, source: str = "scenario", base_dir: Path | None = None) -> "Loaded":

@@ -1,6 +1,6 @@
 # System identification run (`icpwb identify`): the motor pushes the balloon while a
-# gentle PID holds the piston at slowly stepped levels (0.7..1.8 mm) and a PRBS current
-# of +-0.5 A is added. The controller sees the noisy position only. control.sysid fits
+# gentle PID holds the piston at slowly stepped levels (0.63..1.8 mm, baseline included) and a PRBS current
+# of +-0.4 A is added. The controller sees the noisy position only. control.sysid fits
 # the (position, velocity; current) model of the MPC to /controller/measured.Motor.position
 # and /controller/command.Motor.current of this run.
 name: identify
@@ -28,12 +28,15 @@ controller:
   class: control.excitation:PRBSHold
   period: 0.01                # s
   options:
-    levels_mm: [1.15, 1.0, 1.3, 0.8, 1.6, 0.7, 1.8, 1.15, 1.45, 0.9, 1.25, 1.7]
+    levels_mm: [1.15, 0.63, 1.3, 0.8, 1.6, 0.7, 1.8, 0.63, 1.45, 0.9, 1.25, 1.7]
     level_s: 5.0              # s per level
     ramp_mm_s: 0.5            # setpoint ramp between levels
-    amplitude_a: 0.5          # PRBS +-A
-    bit_s: 0.02               # PRBS bit length
+    amplitude_a: 0.4          # PRBS +-A
+    bit_s: 0.01               # PRBS bit length (one controller period)
     chirp_amplitude_a: 0.0    # optional chirp on top
+    kp: 0.7                   # A/mm    hold loop (position only; velocity by differences)
+    ki: 3.0                   # A/(mm s)
+    kd: 0.002                 # A s/mm
     safe_mm: [0.3, 2.4]       # excitation dropped outside
 output:
-  dir: runs
+  dir: ../runs

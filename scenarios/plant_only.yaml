@@ -23,4 +23,4 @@ plant:
 controller:
   type: none
 output:
-  dir: runs
+  dir: ../runs

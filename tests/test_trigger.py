@@ -8,7 +8,8 @@ band-pass, 150 ms window, 0.25 s refractory, 2 s learning):
   baseline wander at 0.3 Hz: every beat after the learning phase, no false detection,
   latency 26.7-36.7 ms after the R peak (bound asserted: 20-40 ms);
 * white noise of 0.05 and 0.1 mV std (60 s, seed 7): sensitivity and PPV 1.000 at 60
-  and 90 BPM, latency at most 40 ms (asserted: Se, PPV >= 0.99, latency <= 50 ms);
+  and 90 BPM, latency -3.3 to 40 ms (noise can pull a crossing one tick ahead of the R
+  peak) (asserted: Se, PPV >= 0.99, latency <= 50 ms);
 * rr_s within 0.1 % of the true period on clean signals (asserted: 1 %).
 """
 from __future__ import annotations
@@ -118,7 +119,7 @@ def test_white_noise(phantom, bpm, noise_mV):
     t, ecg, true = phantom(bpm, stop)
     x = ecg + np.random.default_rng(7).normal(0.0, noise_mV, ecg.size)
     m = score(true, detect(t, x), stop)
-    # Measured: Se = PPV = 1.000 (58 beats at 60 BPM, 87 at 90), latency <= 40 ms.
+    # Measured: Se = PPV = 1.000 (58 beats at 60 BPM, 87 at 90), latency -3.3..40 ms.
     assert m["sensitivity"] >= 0.99 and m["ppv"] >= 0.99, m
     assert m["latencies_s"].max() <= 0.050
 
@@ -150,6 +151,38 @@ def test_amplitude_drop_is_recovered_by_search_back(phantom):
     # Before the drop: everything, and the drop itself causes no false detection.
     m = match_beats(true, hits, TOL_S, window=(LEARN_S, stop - TOL_S))
     assert m["fp"] == 0 and m["fn"] <= 5
+
+
+def test_large_amplitude_drop_is_recovered_by_relearning(phantom):
+    """At 0.2x the QRS energy is below half the threshold, out of the search-back's reach.
+
+    After relearn_s = 5 s without any beat the detector learns again (2 s), then finds
+    every beat: 7 beats are missed (20.3 ... 26.3 s) and none is invented.
+    """
+    stop = 40.0
+    t, ecg, true = phantom(60, stop)
+    x = np.where(t < 19.8, ecg, 0.2 * ecg)
+    det = QRSDetector()
+    hits = detect(t, x, det)
+    assert det.n_relearn == 1
+    m = score(true, hits, stop)
+    assert (m["fn"], m["fp"]) == (7, 0)
+    late = match_beats(true, hits, TOL_S, window=(27.0, stop - TOL_S))
+    assert (late["sensitivity"], late["ppv"]) == (1.0, 1.0)
+
+
+def test_artifact_in_learning_phase_is_recovered_by_relearning(phantom):
+    """A 20 mV spike at 1 s sets SPKI far too high; re-learning at 7 s repairs it."""
+    stop = 30.0
+    t, ecg, true = phantom(60, stop)
+    x = ecg.copy()
+    x[100] += 20.0
+    det = QRSDetector()
+    hits = detect(t, x, det)
+    assert det.n_relearn == 1
+    assert hits.size == 0 or hits.min() > 9.0  # 2 s + 5 s blind + 2 s learning
+    m = match_beats(true, hits, TOL_S, window=(9.0, stop - TOL_S))
+    assert (m["sensitivity"], m["ppv"]) == (1.0, 1.0)
 
 
 def test_amplitude_rise_causes_no_false_detections(phantom):
@@ -199,7 +232,8 @@ def test_detections_do_not_depend_on_future_samples(phantom):
     # And what follows the cut can be anything: replacing it changes nothing before it.
     y = x.copy()
     y[1500:] = np.random.default_rng(0).normal(0.0, 1.0, y.size - 1500)
-    np.testing.assert_array_equal(detect(t, y)[detect(t, y) < t[1500]], full[full < t[1500]])
+    other = detect(t, y)
+    np.testing.assert_array_equal(other[other < t[1500]], full[full < t[1500]])
 
 
 def test_reset_restarts_from_scratch(phantom):
@@ -211,6 +245,17 @@ def test_reset_restarts_from_scratch(phantom):
     np.testing.assert_array_equal(detect(t, ecg, det), first)
 
 
+def test_non_finite_samples_are_held(phantom):
+    """A dropout (nan, inf) must not poison the filters: the last good sample is held."""
+    stop = 30.0
+    t, ecg, true = phantom(60, stop)
+    x = ecg.copy()
+    x[1205:1210] = np.nan  # 12.05-12.09 s, in diastole
+    x[2005] = np.inf
+    m = score(true, detect(t, x), stop)
+    assert (m["sensitivity"], m["ppv"]) == (1.0, 1.0)
+
+
 def test_flat_line_keeps_learning():
     det = QRSDetector()
     assert not any(det.update(0.0) for _ in range(1000))
@@ -220,7 +265,7 @@ def test_flat_line_keeps_learning():
 def test_bad_parameters_are_refused():
     for kwargs in ({"fs": 0.0}, {"band_hz": (15.0, 5.0)}, {"band_hz": (5.0, 60.0)},
                    {"window_s": 0.0}, {"learn_s": -1.0}, {"refractory_s": -0.1},
-                   {"order": 0}):
+                   {"order": 0}, {"relearn_s": 0.0}):
         with pytest.raises(ValueError):
             QRSDetector(**kwargs)
 
