@@ -91,8 +91,8 @@ class DisturbanceMemory:
     """d_hat over one heartbeat, indexed by ticks since the trigger.
 
     `record(phase, d)` stores this period's estimate; at a trigger `new_period()` makes
-    it the memory used for predictions and returns the convergence measure
-    max |d'_k - d_k| over the period. `predict(phase, N, period)` gives d_hat(k+i-T)
+    it the memory used for predictions (with gain < 1: moves the memory that far towards
+    it) and returns the convergence measure max |d'_k - d_k| over the period. `predict(phase, N, period)` gives d_hat(k+i-T)
     for i = 0..N-1 (the disturbance acting on u_i), wrapping at the expected period so
     the preview crosses into the next beat.
 
@@ -101,8 +101,11 @@ class DisturbanceMemory:
     records with `phase - lag` so that the memory lines up with the disturbance itself.
     """
 
-    def __init__(self, capacity: int = 400):
+    def __init__(self, capacity: int = 400, gain: float = 1.0):
+        if not 0.0 < gain <= 1.0:
+            raise ValueError(f"memory gain must be in (0, 1], got {gain}")
         self.capacity = capacity
+        self.gain = gain
         self.prev = np.zeros(capacity)
         self.cur = np.zeros(capacity)
         self.cur_len = 0
@@ -117,10 +120,14 @@ class DisturbanceMemory:
 
     def new_period(self) -> float:
         n = min(self.cur_len, self.prev_len) if self.have_prev else 0
-        self.convergence = float(np.max(np.abs(self.cur[:n] - self.prev[:n]))) if n else float("inf")
         # Beyond what the last period covered, hold its final value.
         if self.cur_len:
             self.cur[self.cur_len:] = self.cur[self.cur_len - 1]
+        if n and self.gain < 1.0:
+            # Average over beats (a forgetting factor): the stored sequence moves towards
+            # the new estimate by `gain`, which filters the beat-to-beat noise of d_hat.
+            self.cur[:n] = self.prev[:n] + self.gain * (self.cur[:n] - self.prev[:n])
+        self.convergence = float(np.max(np.abs(self.cur[:n] - self.prev[:n]))) if n else float("inf")
         self.prev, self.cur = self.cur, self.prev
         self.prev_len, self.cur_len = self.cur_len, 0
         self.have_prev = self.prev_len > 0

@@ -43,7 +43,8 @@ class TrackingController:
     def __init__(self, kind: str, model: IdentifiedModel, shape: PulseShape,
                  horizon: int = 15, disturbance: str = "input",
                  observer_poles=(0.1, 0.15, 0.2), state_poles=(0.5, 0.55),
-                 periodic_memory: bool = True, memory_lag: int = 2, pid_tau_c: float = 0.1,
+                 periodic_memory: bool = True, memory_lag: int = 2, memory_gain: float = 0.5,
+                 pid_tau_c: float = 0.1,
                  limits: Limits = Limits(), measurements=("Motor.position", "Phantom.ecg"),
                  actuator: str = "Motor.current", dt: float = 0.01, solver: str = "daqp"):
         if kind not in ("pid", "mpc", "offset_free_mpc"):
@@ -84,7 +85,12 @@ class TrackingController:
                 self.obs = _StateObserver(A, B, C, state_poles)
                 self.obs.bias = model.bias_at(shape.baseline_mm)
         self.d_nominal = model.bias_at(shape.baseline_mm)
-        self.memory = DisturbanceMemory(capacity=int(round(3.0 / dt)))
+        # The convergence measure in mm: an input disturbance (A) through the model's
+        # static gain C (I - A)^-1 B, so that epsilon = 0.01 mm means the same for both.
+        self.mm_per_unit = 1.0
+        if kind == "offset_free_mpc" and disturbance == "input":
+            self.mm_per_unit = float(abs(C @ np.linalg.solve(np.eye(2) - A, B)))
+        self.memory = DisturbanceMemory(capacity=int(round(3.0 / dt)), gain=memory_gain)
         self.on_period: Callable[[Period], None] | None = None
         self._r = np.zeros(horizon)
         self._d = np.zeros(horizon)
@@ -100,7 +106,7 @@ class TrackingController:
         self.triggers_ignored = 0
         self.failures = 0
         self.last_u = 0.0
-        self.memory = DisturbanceMemory(capacity=self.memory.capacity)
+        self.memory = DisturbanceMemory(capacity=self.memory.capacity, gain=self.memory.gain)
         if self.kind == "pid":
             self.pid.reset()
         else:
@@ -146,7 +152,8 @@ class TrackingController:
         log[1] = 1.0 if trig else 0.0
         log[2] = phase
         log[3] = self.obs.d if self.kind == "offset_free_mpc" else 0.0
-        log[4] = self.memory.convergence if np.isfinite(self.memory.convergence) else -1.0
+        conv = self.memory.convergence * self.mm_per_unit
+        log[4] = conv if np.isfinite(conv) else -1.0
         log[5] = status
 
     def summary(self) -> dict:
@@ -157,7 +164,7 @@ class TrackingController:
         if self.kind == "offset_free_mpc":
             out |= {"disturbance_model": self.disturbance, "periodic_memory": self.periodic,
                     "detectability_sv": self.detect_sv,
-                    "last_convergence_mm": (self.memory.convergence
+                    "last_convergence_mm": (self.memory.convergence * self.mm_per_unit
                                             if np.isfinite(self.memory.convergence) else None)}
         return out
 
@@ -171,7 +178,7 @@ class TrackingController:
             self.triggers_ignored += 1  # a pulse is still running: no new pulse
             return
         if self.k_trig is not None:
-            conv = self.memory.new_period() if self.periodic else float("nan")
+            conv = self.memory.new_period() * self.mm_per_unit if self.periodic else float("nan")
             if self.on_period is not None:
                 self.on_period(Period(self.beats, self.k_trig * self.dt, t, self.shape, conv))
         if self.pending is not None:

@@ -248,12 +248,16 @@ class Master:
         perf = time.perf_counter_ns
         progress_every = max(1, int(round(1.0 / h)))
         stop = stop or StopFlag()
+        # A controller may end the run itself (a learning loop that has finished).
+        done = (lambda: getattr(ctrl, "finished", False)) if ctrl is not None else (lambda: False)
         poll = max(1, int(round(0.05 / h)))  # look at the stop flag every 50 ms simulated
         for k in range(n_steps):
             t = k * h
             if k % poll == 0 and stop.reason is not None:
                 raise Interrupted(stop.reason)
             if ctl_stream is not None and k % ticks == 0:
+                if done():
+                    break
                 take(meas_index, out=y)
                 if has_noise:
                     rng.standard_normal(out=noise)

@@ -74,9 +74,19 @@ def make_controller(loaded: Loaded):
     from control.tracking import from_scenario  # the tracking layer: pid, mpc, offset-free mpc
 
     try:
-        return from_scenario(loaded)
+        tracking = from_scenario(loaded)
     except (TypeError, ValueError, OSError) as exc:
         raise ScenarioError(f"{loaded.source}: controller: {exc}".splitlines()[0]) from None
+    sc = loaded.scenario
+    if sc.learning is None:
+        return tracking
+    if spec.type != "offset_free_mpc":
+        raise ScenarioError(f"{loaded.source}: learning: needs controller.type offset_free_mpc")
+    from learning.loop import LearningController  # the learning layer on top
+
+    icp = next((c for c in sc.plant.record or [] if c.endswith(".icp")), "Phantom.icp")
+    return LearningController(tracking, sc.learning, sc.seed, icp_channel=icp,
+                              final_periods=sc.learning.final_periods, energy=sc.learning.energy)
 
 
 class _Signals:
@@ -170,12 +180,17 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                 beats = beat_table(f)
             if beats is not None:
                 write_beats(h5_path, beats)
+            if hasattr(controller, "write_results"):
+                controller.write_results(h5_path)
         except Exception as exc:  # the file may be truncated by the fault itself
             summary["summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
     summary["constraint_violations"] = summary.get("constraint_violations", {}) | {
         "commands_clamped": counters.get("commands_clamped", 0)}
     if controller is not None:
         summary["controller"] = finish(controller)
+        blocks = getattr(controller, "summary_blocks", None)
+        for name, block in (blocks() if callable(blocks) else {}).items():
+            summary[name] = (summary.get(name) or {}) | block
     write_json_atomic(summary_path, summary)
     if status != "complete":
         raise RunFailed(f"{sc.name}: {status}: {error}", status, summary)

@@ -203,6 +203,8 @@ class LearningSpec(Strict):
     epsilon_mm: float = Field(0.01, gt=0.0)
     max_settle_periods: int = Field(30, ge=1)
     baseline_periods: int = Field(5, ge=1)
+    final_periods: int = Field(10, ge=1)
+    energy: Literal["mean", "sum"] = Field("mean", description="E of the cost: sum or mean of p_i^2")
 
     @model_validator(mode="after")
     def _bounds(self):

@@ -30,6 +30,7 @@ controller:
     observer_poles: [0.1, 0.15, 0.2]
     periodic_memory: true       # d_hat of the last beat, indexed by time since trigger
     memory_lag: 2               # ticks the estimate trails the disturbance
+    memory_gain: 0.5            # memory moves halfway to each new beat: filters noise
 reference:
   baseline_mm: 0.63
   delay_s: 0.06

@@ -1,0 +1,264 @@
+"""Figures and tables of the reference-learning (Bayesian optimisation) layer.
+
+They read the `/learning` group of a run file (an open h5py File, from
+`cosim.recorder.open_run`):
+
+- `bo_posterior_figure`: the paper's Fig. 5, the GP posterior mean, variance and
+  acquisition over (delay, magnitude) at a few snapshots;
+- `bo_iterations_figure`: Fig. 6, ICP and motor position during the first iterations;
+- `final_modulation_figure`: Fig. 7, the baseline and the modulation with the best reference;
+- `table3`: Table III, amplification, mean ICP increase and the optimal reference;
+- `learning_figures`: all of them, and nothing for a run without a learning layer.
+
+Each function writes into the folder `out` and returns the paths it wrote: figures as
+PNG and PDF, tables as Markdown and CSV. The module imports nothing from `cosim`, so
+that `cosim.report` can import it at module level.
+"""
+from __future__ import annotations
+
+import csv as _csv
+import math
+from functools import partial
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+MAX_SNAPSHOTS = 6  # posterior columns of Fig. 5
+NAN = float("nan")
+POSTERIOR = ("mean", "std", "acquisition", "after_iteration", "next_delay_s", "next_magnitude_mm")
+
+
+# -- helpers -------------------------------------------------------------------------
+
+
+def _plt() -> Any:
+    """pyplot on the non-interactive Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, out: Path, stem: str) -> list[Path]:
+    """Write `fig` as `<stem>.png` and `<stem>.pdf` into `out`, close it, return the paths."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
+    for p in paths:
+        fig.savefig(p, dpi=130, bbox_inches="tight")
+    _plt().close(fig)
+    return paths
+
+
+def _attr(f: h5py.File, name: str) -> float:
+    """A scalar attribute of /learning as a float, NaN when it is missing."""
+    value = f["learning"].attrs.get(name)
+    return NAN if value is None else float(np.asarray(value).reshape(-1)[0])
+
+
+def _columns(f: h5py.File, table: str) -> dict[str, np.ndarray]:
+    """The columns of /learning/<table>, cut to their common length (a live or killed
+    file may have columns one block apart); empty when the table is missing."""
+    group = f["learning"].get(table)
+    if not isinstance(group, h5py.Group) or not len(group):
+        return {}
+    n = min(len(group[c]) for c in group)
+    return {c: np.asarray(group[c][:n], dtype=float) for c in group}
+
+
+def _window(group: h5py.Group | None, name: str, t0: float, t1: float
+            ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Time and values of `group[name]` for t0 <= time <= t1 (against `group['time']`),
+    reading only that slice; None when the channel is missing."""
+    if group is None or name not in group or "time" not in group:
+        return None
+    n = min(len(group["time"]), len(group[name]))
+    time = group["time"][:n]
+    i0, i1 = int(np.searchsorted(time, t0, "left")), int(np.searchsorted(time, t1, "right"))
+    return time[i0:i1], group[name][i0:i1]
+
+
+def _signal_figure(f: h5py.File, t0: float, t1: float, figsize: tuple[float, float]
+                   ) -> tuple[Any, Any, Any]:
+    """A two-panel figure over [t0, t1]: ICP on top, motor position and reference below.
+    Returns (figure, ICP axes, position axes)."""
+    plt = _plt()
+    fig, (ax_icp, ax_pos) = plt.subplots(2, 1, sharex=True, figsize=figsize,
+                                         gridspec_kw={"height_ratios": [3, 2]})
+    traces, controller = f.get("traces"), f.get("controller")
+    icp = _window(traces, "Phantom.icp", t0, t1)
+    if icp is not None:
+        ax_icp.plot(*icp, lw=0.8, color="C0")
+    ref = _window(controller, "reference_mm", t0, t1)
+    if ref is not None:
+        ax_pos.plot(*ref, lw=1.2, color="0.55", label="reference")
+    pos = _window(traces, "Motor.position", t0, t1)
+    if pos is not None:
+        ax_pos.plot(*pos, lw=0.8, color="C1", label="position")
+    ax_icp.set_ylabel("ICP [mmHg]")
+    ax_pos.set_ylabel("motor position [mm]")
+    ax_pos.set_xlabel("time [s]")
+    ax_pos.legend(fontsize=8, loc="upper right")
+    for ax in (ax_icp, ax_pos):
+        ax.grid(alpha=0.3)
+    ax_pos.set_xlim(t0, t1)
+    return fig, ax_icp, ax_pos
+
+
+def _snapshots(k: int, most: int = MAX_SNAPSHOTS) -> list[int]:
+    """Up to `most` evenly spaced indices into k snapshots, always the first and last."""
+    return sorted({int(round(i)) for i in np.linspace(0, k - 1, min(k, most))}) if k else []
+
+
+def _fmt(value: float, spec: str) -> str:
+    """`value` formatted with `spec`, or 'n/a' when it is NaN (an attribute not written)."""
+    return "n/a" if math.isnan(value) else format(value, spec)
+
+
+# -- figures and tables --------------------------------------------------------------
+
+
+def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
+    """Fig. 5: the GP posterior mean, variance (std squared) and acquisition (mean +
+    beta std, in units of J, maximised) over delay (x) and magnitude (y), one column per
+    snapshot (up to six, evenly spaced, first and last included). Red dots are the points
+    the GP was fitted on, the orange cross is the point proposed next."""
+    post = f["learning"].get("posterior")
+    if not isinstance(post, h5py.Group) or any(name not in post for name in POSTERIOR):
+        return []
+    delay, magnitude = post["grid_delay_s"][:], post["grid_magnitude_mm"][:]
+    after = post["after_iteration"][:].astype(int)
+    next_point = np.column_stack([post["next_delay_s"][:], post["next_magnitude_mm"][:]])
+    evaluated = _columns(f, "iterations")
+    beta = _attr(f, "beta")
+    rows = [("mean", lambda z: z, "posterior mean of J"),
+            ("std", np.square, "posterior variance of J"),
+            ("acquisition", lambda z: z, f"acquisition (mean + {_fmt(beta, '.3g')} std)")]
+    cols = _snapshots(min(len(post[name]) for name in POSTERIOR))
+    if not cols:
+        return []
+
+    plt = _plt()
+    fig, axes = plt.subplots(len(rows), len(cols), sharex=True, sharey=True, squeeze=False,
+                             figsize=(3.1 * len(cols) + 0.6, 2.6 * len(rows) + 0.4))
+    for j, k in enumerate(cols):
+        n = int(after[k])
+        for i, (name, transform, label) in enumerate(rows):
+            ax = axes[i, j]
+            cs = ax.contourf(delay, magnitude, transform(post[name][k]), levels=14, cmap="viridis")
+            fig.colorbar(cs, ax=ax, fraction=0.046, pad=0.03).ax.tick_params(labelsize=7)
+            if evaluated:
+                ax.plot(evaluated["delay_s"][:n], evaluated["magnitude_mm"][:n], "o", ms=4,
+                        color="red", mec="white", mew=0.5, label="evaluated")
+            ax.plot(*next_point[k], "x", ms=9, mew=2.2, color="orange", label="next")
+            ax.tick_params(labelsize=7)
+            if j == 0:
+                ax.set_ylabel(f"{label}\n\nmagnitude [mm]", fontsize=8)
+            if i == 0:
+                ax.set_title(f"after {n} evaluations", fontsize=9)
+            if i == len(rows) - 1:
+                ax.set_xlabel("delay [s]", fontsize=8)
+    axes[0, 0].legend(fontsize=7, loc="upper right", framealpha=0.8)
+    return _save(fig, out, "bo_posterior")
+
+
+def bo_iterations_figure(f: h5py.File, out: Path, first: int = 6) -> list[Path]:
+    """Fig. 6: ICP (top) and motor position with its reference (bottom) over the first
+    `first` iterations. A dashed line marks where each iteration's reference became
+    active, labelled with the iteration number; the heartbeat periods that counted
+    towards each score are shaded."""
+    it = _columns(f, "iterations")
+    if not it or not len(it["start_s"]):
+        return []
+    k = min(first, len(it["start_s"]))
+    t0, t1 = float(it["start_s"][0]), float(it["end_s"][k - 1])
+    t0 -= 0.02 * (t1 - t0)
+    fig, ax_icp, ax_pos = _signal_figure(f, t0, t1, figsize=(11, 5.2))
+    periods = _columns(f, "periods")
+    if periods:
+        counted = (periods["counted"] > 0.5) & (periods["iteration"] <= it["iteration"][k - 1])
+        for s, e in zip(periods["start_s"][counted], periods["end_s"][counted]):
+            ax_icp.axvspan(s, e, color="C2", alpha=0.08, lw=0)
+    for number, start in zip(it["iteration"][:k], it["start_s"][:k]):
+        for ax in (ax_icp, ax_pos):
+            ax.axvline(start, color="k", ls="--", lw=0.8)
+        ax_icp.text(start, 1.01, f"{int(number)}", transform=ax_icp.get_xaxis_transform(),
+                    ha="center", va="bottom", fontsize=8)
+    ax_icp.set_title(f"first {k} BO iterations (shaded: periods counted in the score)",
+                     fontsize=9, pad=14)
+    return _save(fig, out, "bo_iterations")
+
+
+def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> list[Path]:
+    """Fig. 7: ICP and motor position from `before` seconds ahead of the final phase to
+    its end, the motor at rest and then driven by the best reference, with the baseline
+    and actuated mean (dashed) and peak-to-peak annotated."""
+    start, end = _attr(f, "final_start_s"), _attr(f, "final_end_s")
+    if math.isnan(start) or math.isnan(end):
+        return []
+    t0 = max(start - before, float(f["traces"]["time"][0])) if "traces" in f else start - before
+    fig, ax_icp, _ = _signal_figure(f, t0, end, figsize=(10, 5))
+    b0, b1 = _attr(f, "baseline_start_s"), _attr(f, "baseline_end_s")
+    if not math.isnan(b0) and b1 > t0:
+        ax_icp.axvspan(max(b0, t0), min(b1, end), color="0.5", alpha=0.12, lw=0)
+    ax_icp.axvspan(start, end, color="C3", alpha=0.07, lw=0)
+    parts = [("baseline", t0, start, "baseline_mean_mmHg", "baseline_amp_mmHg", "0.3"),
+             ("actuated", start, end, "actuated_mean_mmHg", "actuated_amp_mmHg", "C3")]
+    for label, s, e, mean_key, amp_key, color in parts:
+        mean, amp = _attr(f, mean_key), _attr(f, amp_key)
+        if not math.isnan(mean):
+            ax_icp.hlines(mean, s, e, colors=color, linestyles="--", lw=1.1)
+        ax_icp.text(0.5 * (s + e), 0.97, f"{label}\nmean {_fmt(mean, '.2f')} mmHg\n"
+                    f"peak-to-peak {_fmt(amp, '.2f')} mmHg", transform=ax_icp.get_xaxis_transform(),
+                    ha="center", va="top", fontsize=8, color=color,
+                    bbox={"boxstyle": "round", "fc": "white", "ec": color, "alpha": 0.85})
+    ax_icp.set_title(f"best reference: delay {_fmt(_attr(f, 'theta_best_delay_s'), '.3f')} s, "
+                     f"magnitude {_fmt(_attr(f, 'theta_best_magnitude_mm'), '.3f')} mm; "
+                     f"amplification {_fmt(_attr(f, 'amplification'), '.2f')}", fontsize=9)
+    ax_icp.margins(y=0.35)
+    return _save(fig, out, "final_modulation")
+
+
+def table3(f: h5py.File, out: Path) -> list[Path]:
+    """Table III as `learning_table.md` and `learning_table.csv`: baseline and actuated
+    peak-to-peak ICP, amplification, baseline mean, the largest mean ICP increase
+    (absolute and relative), the optimal reference, the number of iterations and J_best."""
+    a = partial(_attr, f)
+    it = _columns(f, "iterations")
+    rows = [
+        ("baseline peak-to-peak ICP", "mmHg", a("baseline_amp_mmHg"), ".2f"),
+        ("actuated peak-to-peak ICP", "mmHg", a("actuated_amp_mmHg"), ".2f"),
+        ("amplification factor", "-", a("amplification"), ".2f"),
+        ("baseline mean ICP", "mmHg", a("baseline_mean_mmHg"), ".2f"),
+        ("max. absolute mean ICP increase", "mmHg",
+         a("max_mean_increase_pct") / 100.0 * a("baseline_mean_mmHg"), ".2f"),
+        ("max. relative mean ICP increase", "%", a("max_mean_increase_pct"), ".1f"),
+        ("optimal reference delay", "s", a("theta_best_delay_s"), ".3f"),
+        ("optimal reference magnitude", "mm", a("theta_best_magnitude_mm"), ".3f"),
+        ("iterations", "-", len(it["iteration"]) if it else 0, "d"),
+        ("J_best", "-", a("J_best"), ".4g"),
+    ]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    md, csv = out / "learning_table.md", out / "learning_table.csv"
+    md.write_text("| quantity | value |\n|---|---:|\n" + "".join(
+        f"| {q}{'' if unit == '-' else f' [{unit}]'} | {_fmt(v, spec)} |\n"
+        for q, unit, v, spec in rows))
+    with csv.open("w", newline="") as stream:
+        writer = _csv.writer(stream, lineterminator="\n")
+        writer.writerow(["quantity", "unit", "value"])
+        writer.writerows([q, unit, "" if math.isnan(v) else v] for q, unit, v, _ in rows)
+    return [md, csv]
+
+
+def learning_figures(f: h5py.File, out: Path) -> list[Path]:
+    """All learning figures and Table III; [] for a run without /learning/iterations."""
+    if not isinstance(f.get("learning"), h5py.Group) or "iterations" not in f["learning"]:
+        return []
+    out = Path(out)
+    return (bo_posterior_figure(f, out) + bo_iterations_figure(f, out)
+            + final_modulation_figure(f, out) + table3(f, out))

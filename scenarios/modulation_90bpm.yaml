@@ -1,0 +1,58 @@
+# The paper's waveform modulation experiment (Section IV.B, Table III) at 90 BPM:
+# offset-free MPC tracking, Bayesian optimisation (GP, squared-exponential kernel, UCB
+# beta = 2) of pulse delay and magnitude so that the ICP peak-to-peak amplitude doubles
+# without raising the mean ICP. 5 random points, then GP points, 20 in all.
+name: modulation_90bpm
+duration: 600.0           # s at most: the run ends when learning is done
+seed: 1
+plant:
+  communication_step: 0.001
+  fmus:
+    Motor: {path: builtin:Motor}
+    Balloon: {path: builtin:Balloon}
+    Phantom: {path: builtin:Phantom, parameters: {heart_rate: 90}}
+  connections:
+    - Balloon.load_force -> Motor.load_force
+    - Motor.position -> Balloon.position
+    - Phantom.icp -> Balloon.icp
+    - Balloon.volume -> Phantom.balloon_volume
+  noise:
+    Motor.position: 0.002     # mm, encoder
+    Phantom.icp: 0.01         # mmHg, pressure sensor
+    Phantom.ecg: 0.02         # mV
+controller:
+  type: offset_free_mpc
+  period: 0.01
+  model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
+  measurements: [Motor.position, Phantom.ecg]   # the learning layer adds Phantom.icp
+  actuator: Motor.current
+  options:
+    horizon: 15
+    disturbance: input          # B_d = B, C_d = 0 (see README: tracks better than output)
+    observer_poles: [0.1, 0.15, 0.2]
+    periodic_memory: true       # d_hat of the last beat, indexed by time since trigger
+    memory_lag: 2               # ticks the estimate trails the disturbance
+    memory_gain: 0.5            # memory moves halfway to each new beat: filters noise
+reference:
+  baseline_mm: 0.63
+  delay_s: 0.06
+  rise_s: 0.06
+  up_s: 0.04
+  fall_s: 0.06
+  magnitude_mm: 1.0           # the learning layer sets delay and magnitude
+  neg_magnitude_mm: 0.0
+  down_s: 0.05
+output: {dir: ../runs}
+learning:
+  iterations: 20
+  random_points: 5
+  beta: 2.0
+  cost_lambda: 1.0
+  energy: mean              # E = mean of p_i^2 over the beat (see README); 'sum' is literal
+  delay_s: [0.0, 0.2]
+  magnitude_mm: [0.2, 1.25]
+  periods: 5                # counted beats per iteration
+  epsilon_mm: 0.01          # memory settled: max |d'_k - d_k| below this
+  max_settle_periods: 30    # beats waited at most; then scored anyway, flagged
+  baseline_periods: 5
+  final_periods: 10
