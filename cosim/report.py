@@ -145,7 +145,13 @@ def tracking_table(runs: list[tuple[str, Path]], out: Path) -> list[Path]:
     return [md, csv]
 
 
-FIGURES = [traces_figure]  # per-run figures; later layers append their own
+def _learning_figures(f, out: Path) -> list[Path]:
+    from learning.report import learning_figures  # the learning layer's Figs. 5-7, Table III
+
+    return learning_figures(f, out)
+
+
+FIGURES = [traces_figure, _learning_figures]  # per-run figures
 COMPARISONS = [tracking_figure]  # figures over several runs
 
 

@@ -395,4 +395,6 @@ def builtin_fmu(model: str) -> Path:
     return build_all(out, models=[model], log=lambda m: None)[model]
 
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "plant_only.yaml"
+SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"
+PLANT_ONLY = SCENARIO_DIR / "plant_only.yaml"
+DEFAULT_SCENARIO = SCENARIO_DIR / "modulation_90bpm.yaml"  # the workbench's main job

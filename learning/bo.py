@@ -20,7 +20,7 @@ def make_gp(n_dims: int, seed: int) -> GaussianProcessRegressor:
     kernel = (ConstantKernel(1.0, (1e-3, 1e3)) * RBF(length_scale=[0.3] * n_dims,
                                                      length_scale_bounds=(0.05, 5.0))
               + WhiteKernel(1e-3, (1e-6, 1e0)))
-    return GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=3,
+    return GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=1,
                                     random_state=seed)
 
 
@@ -35,7 +35,7 @@ class UCBOptimizer:
     """Ask/tell over box bounds; maximises J."""
 
     def __init__(self, bounds: list[tuple[float, float]], beta: float = 2.0, n_random: int = 5,
-                 seed: int = 0, n_candidates: int = 4000):
+                 seed: int = 0, n_candidates: int = 2000):
         self.bounds, self.beta = bounds, beta
         self.opt = Optimizer(bounds, base_estimator=make_gp(len(bounds), seed),
                              n_initial_points=n_random, initial_point_generator="random",

@@ -8,8 +8,9 @@ Phases, beat by beat (a beat = the time between two triggers of the tracking lay
      the cost J is the average over `periods` counted beats, then told to the optimiser.
      A theta whose memory does not settle within `max_settle_periods` beats is scored on
      the beats that follow anyway and flagged `settled = 0`;
-  3. final: theta_best is applied, and after it settles `final_periods` beats give the
-     actuated mean and peak-to-peak ICP (the paper's final run, Fig. 7);
+  3. rest and final: the motor rests at the baseline for `rest_periods` beats, then
+     theta_best is applied, and after it settles `final_periods` beats give the actuated
+     mean and peak-to-peak ICP (the paper's final run from steady state, Fig. 7);
   4. done: the controller reports `finished`, and the master ends the run.
 """
 from __future__ import annotations
@@ -48,7 +49,8 @@ class Iteration:
 
 class LearningController:
     def __init__(self, tracking: TrackingController, spec, seed: int, icp_channel: str = "Phantom.icp",
-                 skip_periods: int = 2, final_periods: int = 10, energy: str = "mean",
+                 skip_periods: int = 2, final_periods: int = 10, rest_periods: int = 6,
+                 energy: str = "mean",
                  grid: tuple[int, int] = (21, 22), verbose: bool = True):
         self.tracking, self.spec, self.seed = tracking, spec, seed
         self.measurements = list(tracking.measurements) + [icp_channel]
@@ -56,6 +58,7 @@ class LearningController:
         self.log_channels = list(tracking.log_channels) + [("iteration", "1"), ("counted", "1")]
         self.n_track_log = len(tracking.log_channels)
         self.skip, self.final_periods, self.energy = skip_periods, final_periods, energy
+        self.rest_periods = rest_periods
         self.grid_x = np.linspace(*spec.delay_s, grid[0])
         self.grid_y = np.linspace(*spec.magnitude_mm, grid[1])
         self.verbose = verbose
@@ -109,6 +112,8 @@ class LearningController:
             self._baseline(period, mean, amp)
         elif self.phase == "learning":
             self._learning(period, p, mean, amp)
+        elif self.phase == "rest":
+            self._rest(period)
         elif self.phase == "final":
             self._final(period, mean, amp)
 
@@ -174,10 +179,20 @@ class LearningController:
         self.tracking.request_shape(replace(self.base_shape, delay_s=x[0], magnitude_mm=x[1]))
 
     def _start_final(self, t: float, best_x) -> None:
-        self.phase = "final"
-        self.times["final_start_s"] = t
+        """Park the motor at the baseline for a few beats, so that the final run at
+        theta_best starts from the resting waveform, as in the paper's Fig. 7."""
+        self.phase = "rest"
+        self.rest_left = self.rest_periods
         self.best = best_x
-        self.tracking.request_shape(replace(self.base_shape, delay_s=best_x[0], magnitude_mm=best_x[1]))
+        self.tracking.request_shape(replace(self.base_shape, magnitude_mm=0.0))
+
+    def _rest(self, period: Period) -> None:
+        self.rest_left -= 1
+        if self.rest_left <= 0:
+            self.phase = "final"
+            self.times["final_start_s"] = period.end_s
+            self.tracking.request_shape(replace(self.base_shape, delay_s=self.best[0],
+                                                magnitude_mm=self.best[1]))
 
     def _final(self, period: Period, mean: float, amp: float) -> None:
         conv = period.convergence_mm

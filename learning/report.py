@@ -102,7 +102,7 @@ def _signal_figure(f: h5py.File, t0: float, t1: float, figsize: tuple[float, flo
     ax_icp.set_ylabel("ICP [mmHg]")
     ax_pos.set_ylabel("motor position [mm]")
     ax_pos.set_xlabel("time [s]")
-    ax_pos.legend(fontsize=8, loc="upper right")
+    ax_pos.legend(fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, frameon=False)
     for ax in (ax_icp, ax_pos):
         ax.grid(alpha=0.3)
     ax_pos.set_xlim(t0, t1)
@@ -128,21 +128,24 @@ def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
     snapshot (up to six, evenly spaced, first and last included). Red dots are the points
     the GP was fitted on, the orange cross is the point proposed next."""
     post = f["learning"].get("posterior")
-    if not isinstance(post, h5py.Group) or any(name not in post for name in POSTERIOR):
+    needed = (*POSTERIOR, "grid_delay_s", "grid_magnitude_mm")
+    if not isinstance(post, h5py.Group) or any(name not in post for name in needed):
         return []
     delay, magnitude = post["grid_delay_s"][:], post["grid_magnitude_mm"][:]
     after = post["after_iteration"][:].astype(int)
     next_point = np.column_stack([post["next_delay_s"][:], post["next_magnitude_mm"][:]])
     evaluated = _columns(f, "iterations")
     beta = _attr(f, "beta")
-    rows = [("mean", lambda z: z, "posterior mean of J"),
+    rows = [("mean", np.asarray, "posterior mean of J"),
             ("std", np.square, "posterior variance of J"),
-            ("acquisition", lambda z: z, f"acquisition (mean + {_fmt(beta, '.3g')} std)")]
+            ("acquisition", np.asarray, f"acquisition (mean + {_fmt(beta, '.3g')} std)")]
     cols = _snapshots(min(len(post[name]) for name in POSTERIOR))
     if not cols:
         return []
 
     plt = _plt()
+    from matplotlib.ticker import MaxNLocator
+
     fig, axes = plt.subplots(len(rows), len(cols), sharex=True, sharey=True, squeeze=False,
                              figsize=(3.1 * len(cols) + 0.6, 2.6 * len(rows) + 0.4))
     for j, k in enumerate(cols):
@@ -150,11 +153,14 @@ def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
         for i, (name, transform, label) in enumerate(rows):
             ax = axes[i, j]
             cs = ax.contourf(delay, magnitude, transform(post[name][k]), levels=14, cmap="viridis")
-            fig.colorbar(cs, ax=ax, fraction=0.046, pad=0.03).ax.tick_params(labelsize=7)
-            if evaluated:
+            fig.colorbar(cs, ax=ax, fraction=0.046, pad=0.03,
+                         ticks=MaxNLocator(5)).ax.tick_params(labelsize=7)
+            if evaluated:  # clip_on=False: points on the bounds stay visible
                 ax.plot(evaluated["delay_s"][:n], evaluated["magnitude_mm"][:n], "o", ms=4,
-                        color="red", mec="white", mew=0.5, label="evaluated")
-            ax.plot(*next_point[k], "x", ms=9, mew=2.2, color="orange", label="next")
+                        color="red", mec="white", mew=0.5, clip_on=False,
+                        label="evaluated points")
+            ax.plot(*next_point[k], "x", ms=9, mew=2.2, color="orange", clip_on=False,
+                    label="next point")
             ax.tick_params(labelsize=7)
             if j == 0:
                 ax.set_ylabel(f"{label}\n\nmagnitude [mm]", fontsize=8)
@@ -162,7 +168,8 @@ def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
                 ax.set_title(f"after {n} evaluations", fontsize=9)
             if i == len(rows) - 1:
                 ax.set_xlabel("delay [s]", fontsize=8)
-    axes[0, 0].legend(fontsize=7, loc="upper right", framealpha=0.8)
+    fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncol=2,
+               fontsize=8, bbox_to_anchor=(0.5, -0.03), frameon=False)
     return _save(fig, out, "bo_posterior")
 
 
@@ -175,10 +182,12 @@ def bo_iterations_figure(f: h5py.File, out: Path, first: int = 6) -> list[Path]:
     if not it or not len(it["start_s"]):
         return []
     k = min(first, len(it["start_s"]))
-    t0, t1 = float(it["start_s"][0]), float(it["end_s"][k - 1])
+    t0 = float(it["start_s"][0])
+    t1 = float(np.nanmax(np.r_[it["start_s"][:k], it["end_s"][:k]]))  # end_s is NaN if unscored
     t0 -= 0.02 * (t1 - t0)
     fig, ax_icp, ax_pos = _signal_figure(f, t0, t1, figsize=(11, 5.2))
     periods = _columns(f, "periods")
+    note = " (shaded: periods counted in the score)" if periods else ""
     if periods:
         counted = (periods["counted"] > 0.5) & (periods["iteration"] <= it["iteration"][k - 1])
         for s, e in zip(periods["start_s"][counted], periods["end_s"][counted]):
@@ -188,8 +197,7 @@ def bo_iterations_figure(f: h5py.File, out: Path, first: int = 6) -> list[Path]:
             ax.axvline(start, color="k", ls="--", lw=0.8)
         ax_icp.text(start, 1.01, f"{int(number)}", transform=ax_icp.get_xaxis_transform(),
                     ha="center", va="bottom", fontsize=8)
-    ax_icp.set_title(f"first {k} BO iterations (shaded: periods counted in the score)",
-                     fontsize=9, pad=14)
+    ax_icp.set_title(f"first {k} BO iterations{note}", fontsize=9, pad=14)
     return _save(fig, out, "bo_iterations")
 
 
@@ -200,7 +208,7 @@ def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> lis
     start, end = _attr(f, "final_start_s"), _attr(f, "final_end_s")
     if math.isnan(start) or math.isnan(end):
         return []
-    t0 = max(start - before, float(f["traces"]["time"][0])) if "traces" in f else start - before
+    t0 = max(start - before, 0.0)
     fig, ax_icp, _ = _signal_figure(f, t0, end, figsize=(10, 5))
     b0, b1 = _attr(f, "baseline_start_s"), _attr(f, "baseline_end_s")
     if not math.isnan(b0) and b1 > t0:

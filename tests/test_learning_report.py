@@ -14,7 +14,7 @@ from learning.report import _snapshots, learning_figures
 PERIOD = 1.0  # s, 60 BPM
 BASELINE = (2.0, 8.0)
 LEARN_START, ITER_LEN, N_ITER, N_RANDOM = 10.0, 4.0, 12, 3
-FINAL = (60.0, 70.0)
+FINAL = (64.0, 74.0)  # after 6 s at rest
 DELAY_BOUNDS, MAG_BOUNDS = (0.0, 0.5), (0.1, 1.0)
 BETA, BASE_MEAN, BASE_AMP = 2.0, 10.0, 4.0
 

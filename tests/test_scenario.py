@@ -8,9 +8,9 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cosim.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario, load_scenario_text, parse_scenario
+from cosim.scenario import PLANT_ONLY, ScenarioError, load_scenario, load_scenario_text, parse_scenario
 
-BASE = yaml.safe_load(DEFAULT_SCENARIO.read_text())
+BASE = yaml.safe_load(PLANT_ONLY.read_text())
 
 
 def refuse(data, match: str):
@@ -29,7 +29,7 @@ def with_(path: str, value):
 
 
 def test_default_scenario_loads_into_typed_objects():
-    loaded = load_scenario(DEFAULT_SCENARIO)
+    loaded = load_scenario(PLANT_ONLY)
     sc = loaded.scenario
     assert sc.name == "plant_only" and sc.plant.communication_step == 0.001
     assert list(sc.plant.fmus) == ["Balloon", "Phantom"]
@@ -74,7 +74,7 @@ def test_yaml_syntax_errors_carry_the_line():
 
 def test_fmu_paths_are_relative_to_the_scenario_file(tmp_path):
     (tmp_path / "sub").mkdir()
-    text = DEFAULT_SCENARIO.read_text().replace("builtin:Phantom", "../my/Phantom.fmu")
+    text = PLANT_ONLY.read_text().replace("builtin:Phantom", "../my/Phantom.fmu")
     p = tmp_path / "sub" / "s.yaml"
     p.write_text(text)
     assert load_scenario(p).fmu_path("Phantom") == (tmp_path / "sub" / "../my/Phantom.fmu")

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from cosim.runner import run_scenario
-from cosim.scenario import DEFAULT_SCENARIO, load_scenario, parse_scenario
+from cosim.scenario import PLANT_ONLY, load_scenario, parse_scenario
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 NAMES = ["plot_traces.py", "beat_table.py", "compare_runs.py"]
@@ -44,7 +44,7 @@ def compare_rows(stdout: str) -> dict[int, list[str]]:
 @pytest.fixture(scope="module")
 def runs(fmu_dir, tmp_path_factory) -> dict:
     """Two 6 s runs of the default scenario with the same seed, and the first one's summary."""
-    loaded = load_scenario(DEFAULT_SCENARIO)
+    loaded = load_scenario(PLANT_ONLY)
     raw = dict(loaded.raw, duration=6.0)
     files, summaries = [], []
     for k in range(2):

@@ -18,9 +18,9 @@ from control.sysid import (IdentifiedModel, discrete_physical, identify, identif
 from cosim.controller_api import ControllerContext
 from cosim.recorder import open_run
 from cosim.runner import run_scenario
-from cosim.scenario import DEFAULT_SCENARIO, load_scenario, parse_scenario
+from cosim.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 
-SCENARIO = DEFAULT_SCENARIO.parent / "identify.yaml"
+SCENARIO = SCENARIO_DIR / "identify.yaml"
 DT = 0.01
 
 # True plant parameters (models_fmu/modelica/Motor.mo, Balloon.mo), used only to judge

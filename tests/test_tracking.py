@@ -10,9 +10,9 @@ from control.sysid import IdentifiedModel
 from cosim.recorder import open_run
 from cosim.report import make_report
 from cosim.runner import run_scenario
-from cosim.scenario import DEFAULT_SCENARIO, load_scenario, parse_scenario
+from cosim.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 
-SCENARIOS = DEFAULT_SCENARIO.parent
+SCENARIOS = SCENARIO_DIR
 
 
 @pytest.fixture(scope="module")

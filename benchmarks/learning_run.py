@@ -1,0 +1,99 @@
+"""Wall time of the 90 BPM modulation experiment, split into its parts.
+
+    python benchmarks/learning_run.py [--scenario scenarios/modulation_90bpm.yaml] [--repeats 3]
+
+First the whole experiment is timed as a user runs it (median of the repeats, with the
+real-time factor). Then one more run under cProfile attributes the time to FMU stepping
+(doStep and the get/set calls into the FMUs), the controller (trigger, reference,
+observer, QP), the GP (fit and acquisition) and logging (HDF5 blocks and the final
+groups). The profiler slows Python code more than C code, so the split is reported as
+shares of the profiled run, next to the unprofiled wall time.
+"""
+from __future__ import annotations
+
+import argparse
+import cProfile
+import os
+import platform
+import pstats
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+PARTS = {  # part -> (file suffix, function name) pairs whose cumulative time it owns
+    "FMU stepping": [("cosim/fmu.py", "do_step"), ("cosim/fmu.py", "get"), ("cosim/fmu.py", "set")],
+    "controller (tracking)": [("control/tracking.py", "step")],  # minus the GP, see below
+    "GP fit + acquisition": [("learning/bo.py", "tell"), ("learning/bo.py", "ask"),
+                             ("learning/bo.py", "posterior")],
+    "logging (HDF5)": [("cosim/recorder.py", "write"), ("cosim/recorder.py", "close"),
+                       ("learning/loop.py", "write_results"), ("cosim/recorder.py", "write_beats")],
+}
+
+
+def run_once(scenario: Path, out: Path):
+    from cosim.runner import run_scenario
+    from cosim.scenario import load_scenario
+
+    return run_scenario(load_scenario(scenario), out)
+
+
+def split(stats: pstats.Stats) -> dict[str, float]:
+    shares = {}
+    for part, keys in PARTS.items():
+        total = 0.0
+        for (file, _, name), (_, _, _, cum, _) in stats.stats.items():
+            if any(file.endswith(f) and name == fn for f, fn in keys):
+                total += cum
+        shares[part] = total
+    return shares
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", default=str(ROOT / "scenarios" / "modulation_90bpm.yaml"))
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="learning_bench_") as tmp:
+        os.environ.setdefault("ICPWB_FMU_DIR", str(Path(tmp) / "fmus"))
+        from models_fmu.build import build_all
+
+        build_all(Path(os.environ["ICPWB_FMU_DIR"]), log=lambda m: None)
+        print(f"python {platform.python_version()}, cpus {os.cpu_count()}, scenario {Path(args.scenario).name}")
+        walls, summary = [], None
+        for r in range(args.repeats):
+            t0 = time.perf_counter()
+            summary = run_once(Path(args.scenario), Path(tmp) / f"r{r}")
+            walls.append(time.perf_counter() - t0)
+        sim = summary["sim_time_s"]
+        wall = statistics.median(walls)
+        print(f"simulated {sim:.1f} s in {wall:.2f} s wall (median of {args.repeats}; min {min(walls):.2f} s)"
+              f" -> {sim / wall:.1f}x real time (target >= 30x)")
+        print(f"  iterations {summary['learning']['iterations']}, amplification "
+              f"{summary['icp'].get('amplification', float('nan')):.3f}, controller tick p50 "
+              f"{summary['controller_timing_us']['p50']:.1f} us, p99 {summary['controller_timing_us']['p99']:.1f} us")
+        prof = cProfile.Profile()
+        t0 = time.perf_counter()
+        prof.enable()
+        run_once(Path(args.scenario), Path(tmp) / "profiled")
+        prof.disable()
+        profiled = time.perf_counter() - t0
+        shares = split(pstats.Stats(prof))
+        # The GP runs inside the controller's tick (at a beat boundary): count it once.
+        shares["controller (tracking)"] -= shares["GP fit + acquisition"]
+        print(f"  GP fit + acquisition, unprofiled: {summary['controller']['gp_time_s']:.2f} s of the "
+              f"{wall:.2f} s")
+        print(f"\nprofiled run: {profiled:.2f} s wall (profiler overhead included)")
+        print(f"{'part':<26}{'s (profiled)':>14}{'share':>9}")
+        for part, s in shares.items():
+            print(f"{part:<26}{s:>14.2f}{100 * s / profiled:>8.1f}%")
+        rest = profiled - sum(shares.values())
+        print(f"{'master loop, rest':<26}{rest:>14.2f}{100 * rest / profiled:>8.1f}%")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

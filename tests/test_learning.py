@@ -1,0 +1,122 @@
+"""Reference learning: the cost, the UCB optimiser, and a short run on the FMUs."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from cosim.recorder import open_run
+from cosim.runner import run_scenario
+from cosim.scenario import SCENARIO_DIR, load_scenario, parse_scenario
+from learning.bo import UCBOptimizer
+from learning.cost import beat_metrics, cost
+
+SCENARIOS = SCENARIO_DIR
+
+
+def test_cost_on_hand_computed_beats():
+    p = np.array([15.0, 15.5, 16.0, 15.0])  # mean 15.375, peak-to-peak 1.0
+    assert beat_metrics(p) == (15.375, 1.0)
+    # amp_ref 2, baseline mean 15: J = -(1 - 2)^2 - lambda * E, E = 0 + 0.25 + 1 + 0 = 1.25
+    assert cost(p, 2.0, 15.0, 1.0, "sum") == pytest.approx(-1.0 - 1.25)
+    assert cost(p, 2.0, 15.0, 1.0, "mean") == pytest.approx(-1.0 - 1.25 / 4)
+    assert cost(p, 2.0, 15.0, 0.0, "sum") == pytest.approx(-1.0)
+    assert cost(np.array([15.0, 17.0]), 2.0, 16.0, 1.0, "sum") == pytest.approx(-2.0)
+    with pytest.raises(ValueError):
+        cost(p, 2.0, 15.0, 1.0, "max")
+
+
+def test_ucb_picks_the_analytic_argmax_of_a_known_posterior():
+    """With a fitted GP, the next point maximises mu + beta*sigma over the candidates."""
+    opt = UCBOptimizer([(0.0, 0.2), (0.2, 1.25)], beta=2.0, n_random=3, seed=3, n_candidates=3000)
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        x = [float(rng.uniform(0, 0.2)), float(rng.uniform(0.2, 1.25))]
+        opt.tell(x, -((x[0] - 0.06) / 0.1) ** 2 - (x[1] - 1.0) ** 2)
+    proposal = opt.ask()
+    gx, gy = np.linspace(0, 0.2, 201), np.linspace(0.2, 1.25, 211)
+    post = opt.posterior(gx, gy)
+    i = np.unravel_index(np.argmax(post.acquisition), post.acquisition.shape)
+    best_grid = post.acquisition[i]
+    at_proposal = opt.posterior(np.array([proposal[0]]), np.array([proposal[1]])).acquisition[0, 0]
+    # The proposal is (within the sampling resolution) where UCB is largest.
+    assert at_proposal >= best_grid - 0.02 * (post.acquisition.max() - post.acquisition.min())
+    # UCB = mean + 2 std exactly, in units of J.
+    assert np.allclose(post.acquisition, post.mean + 2.0 * post.std)
+
+
+def test_the_loop_finds_the_optimum_of_a_cheap_objective():
+    def J(x):
+        return -((x[0] - 0.07) / 0.05) ** 2 - ((x[1] - 0.9) / 0.3) ** 2 + 0.01 * np.sin(40 * x[0])
+
+    found = []
+    for seed in (1, 2, 3):
+        opt = UCBOptimizer([(0.0, 0.2), (0.2, 1.25)], beta=2.0, n_random=5, seed=seed)
+        for _ in range(20):
+            x = opt.ask()
+            opt.tell(x, J(x))
+        found.append(opt.best[0])
+    for x in found:
+        assert abs(x[0] - 0.07) < 0.03 and abs(x[1] - 0.9) < 0.15
+
+
+@pytest.fixture(scope="module")
+def short_run(fmu_dir, tmp_path_factory):
+    loaded = load_scenario(SCENARIOS / "modulation_90bpm.yaml")
+    raw = dict(loaded.raw, name="learn_short")
+    raw["learning"] = dict(raw["learning"], iterations=4, random_points=2, periods=2,
+                           baseline_periods=3, final_periods=3, max_settle_periods=8)
+    out = tmp_path_factory.mktemp("learn")
+    return run_scenario(parse_scenario(raw, "short", loaded.base_dir), out), out
+
+
+def test_short_learning_run_writes_its_groups_and_summary(short_run):
+    summary, out = short_run
+    assert summary["status"] == "complete"
+    lb, ib = summary["learning"], summary["icp"]
+    assert lb["iterations"] == 4 and lb["complete"]
+    assert set(lb["theta_best"]) == {"delay_s", "magnitude_mm"} and "J_best" in lb
+    for key in ("baseline_mean_mmHg", "baseline_amp_mmHg", "actuated_mean_mmHg", "actuated_amp_mmHg",
+                "amplification", "max_mean_increase_pct"):
+        assert key in ib and np.isfinite(ib[key])
+    assert ib["baseline_mean_mmHg"] == pytest.approx(15.0, abs=0.3)
+    assert ib["baseline_amp_mmHg"] == pytest.approx(1.0, abs=0.1)
+    cv = summary["constraint_violations"]
+    assert cv["position"] == cv["velocity"] == cv["current"] == 0
+    # The run stopped when learning was done, well before the scenario's 600 s.
+    assert summary["sim_time_s"] < 100
+    with open_run(summary["run_file"]) as f:
+        g = f["learning"]
+        it = g["iterations"]
+        assert it["J"].shape == (4,) and np.all(np.isfinite(it["J"][:]))
+        assert np.all(it["counted_periods"][:] == 2)
+        assert np.all((it["delay_s"][:] >= 0) & (it["delay_s"][:] <= 0.2))
+        assert np.all((it["magnitude_mm"][:] >= 0.2) & (it["magnitude_mm"][:] <= 1.25))
+        per = g["periods"]
+        assert per["counted"][:].sum() == 8
+        post = g["posterior"]
+        assert post["mean"].shape[1:] == (len(post["grid_magnitude_mm"]), len(post["grid_delay_s"]))
+        assert post["mean"].shape[0] == 2  # GP snapshots after the 3rd and 4th point
+        assert g.attrs["amplification"] == pytest.approx(ib["amplification"])
+        assert "/learning/iterations" in f and f["controller/iteration"][:].max() == 4
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name, seed", [("modulation_90bpm", 1), ("modulation_90bpm", 2),
+                                        ("modulation_60bpm", 1)])
+def test_the_modulation_experiment(fmu_dir, tmp_path, name, seed):
+    """Table III in co-simulation: 20 iterations, the amplitude nearly doubled, mean kept."""
+    loaded = load_scenario(SCENARIOS / f"{name}.yaml")
+    summary = run_scenario(parse_scenario(dict(loaded.raw, seed=seed), name, loaded.base_dir), tmp_path)
+    lb, ib, cv = summary["learning"], summary["icp"], summary["constraint_violations"]
+    print(f"\n{name} seed {seed}: amplification {ib['amplification']:.3f}, mean +"
+          f"{ib['max_mean_increase_pct']:.2f} %, theta {lb['theta_best']}, "
+          f"{summary['sim_time_s']:.0f} s simulated at {summary['real_time_factor']:.0f}x real time")
+    assert lb["iterations"] == 20 and lb["complete"] and lb["unsettled_iterations"] <= 2
+    # With lambda = 1 the optimum of J trades amplitude against energy: about 1.85x here
+    # (paper: 1.885 at 60 BPM, 2.099 at 90 BPM); see the README.
+    assert 1.75 <= ib["amplification"] <= 2.1
+    assert ib["max_mean_increase_pct"] <= 1.5
+    assert cv["position"] == cv["velocity"] == cv["current"] == cv["icp"] == 0
+    assert 0.0 <= lb["theta_best"]["delay_s"] <= 0.12 and 0.6 <= lb["theta_best"]["magnitude_mm"] <= 1.1
