@@ -47,9 +47,22 @@ def print_summary(s: dict) -> None:
     icp = s.get("icp") or {}
     print(f"{s['scenario']}: {s['status']}  sim {s.get('sim_time_s', 0):.1f} s in "
           f"{s.get('wall_time_s', 0):.2f} s wall ({(s.get('real_time_factor') or 0):.1f}x real time)")
-    if icp.get("beats"):
-        print(f"  ICP baseline: mean {icp['beat_mean_mmHg']:.3f} mmHg, peak-to-peak "
+    learning = s.get("learning") or {}
+    if "amplification" in icp:
+        print(f"  ICP baseline: mean {icp['baseline_mean_mmHg']:.3f} mmHg, peak-to-peak "
+              f"{icp['baseline_amp_mmHg']:.3f} mmHg; actuated: mean {icp['actuated_mean_mmHg']:.3f}"
+              f" mmHg, peak-to-peak {icp['actuated_amp_mmHg']:.3f} mmHg")
+        tb = learning.get("theta_best", {})
+        print(f"  amplification {icp['amplification']:.3f}, max mean increase "
+              f"{icp['max_mean_increase_pct']:.2f} %, after {learning.get('iterations')} iterations; "
+              f"best delay {tb.get('delay_s', float('nan')):.3f} s, magnitude "
+              f"{tb.get('magnitude_mm', float('nan')):.3f} mm")
+    elif icp.get("beats"):
+        print(f"  ICP per beat: mean {icp['beat_mean_mmHg']:.3f} mmHg, peak-to-peak "
               f"{icp['beat_amp_mmHg']:.3f} mmHg over {icp['beats']} beats")
+    tracking = s.get("tracking") or {}
+    if "nrmse_pct" in tracking:
+        print(f"  tracking: NRMSE {tracking['nrmse_pct']:.2f} %, max error {tracking['mate_mm']:.3f} mm")
     if timing.get("n"):
         print(f"  controller tick: p50 {timing['p50']:.1f} us, p99 {timing['p99']:.1f} us, "
               f"max {timing['max']:.1f} us")

@@ -124,7 +124,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                  controller=None) -> dict:
     """Run one (already expanded) scenario; returns its summary, raises RunFailed."""
     sc = loaded.scenario
-    out_dir = Path(out_dir) if out_dir is not None else loaded.base_dir / sc.output.dir
+    out_dir = (Path(out_dir) if out_dir is not None else loaded.base_dir / sc.output.dir).resolve()
     run_dir = run_dir_of(out_dir, sc.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     h5_path, summary_path = run_dir / "run.h5", run_dir / "summary.json"
