@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .recorder import run_status
-from .scenario import Loaded, load_scenario
+from .scenario import load_scenario
 
 
 @dataclass(frozen=True)

@@ -63,7 +63,7 @@ class Master:
         raise FMUError(f"no FMU named '{name}' in plant.fmus")
 
     def _check_and_wire(self) -> None:
-        sc, plant = self.sc, self.sc.plant
+        plant = self.sc.plant
         by = {u.name: u for u in self.units}
         for u in self.units:
             for pname in plant.fmus[u.name].parameters:

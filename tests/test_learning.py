@@ -1,7 +1,6 @@
 """Reference learning: the cost, the UCB optimiser, and a short run on the FMUs."""
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest

@@ -6,7 +6,6 @@ import json
 import numpy as np
 import pytest
 
-from cosim.fmu import FMUError
 from cosim.master import Master
 from cosim.plain import run_coupled
 from cosim.fmu import FMUInstance

@@ -103,7 +103,6 @@ def test_observer_converges_on_a_constant_disturbance(kind):
     d_true = 0.3 if kind == "input" else 0.05  # A or mm
     x = np.array([1.0, 0.0])
     obs.reset(np.array([0.9, 0.0]))
-    rng = np.random.default_rng(1)
     for k in range(300):
         u = 0.2 * np.sin(0.1 * k)
         y = C @ x + (d_true if kind == "output" else 0.0)

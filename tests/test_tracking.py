@@ -1,7 +1,6 @@
 """The paper's tracking experiment (Table II) in co-simulation, end to end on the FMUs."""
 from __future__ import annotations
 
-import json
 
 import numpy as np
 import pytest
