@@ -104,8 +104,6 @@ class TrackingController:
         self.k_trig: int | None = None
         self.beats = 0
         self.triggers_ignored = 0
-        self.failures = 0
-        self.last_u = 0.0
         self.memory = DisturbanceMemory(capacity=self.memory.capacity, gain=self.memory.gain)
         if self.kind == "pid":
             self.pid.reset()
@@ -147,7 +145,6 @@ class TrackingController:
             if self.kind == "offset_free_mpc" and phase >= 0:
                 self.memory.record(phase - self.memory_lag, self.obs.d)
         u[0] = cmd
-        self.last_u = cmd
         log[0] = r_now
         log[1] = 1.0 if trig else 0.0
         log[2] = phase

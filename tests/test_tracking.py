@@ -68,6 +68,17 @@ def test_input_disturbance_model_tracks_better_than_the_output_one(fmu_dir, tmp_
     assert out_model["controller"]["disturbance_model"] == "output"
 
 
+def test_the_memory_follows_another_heart_rate(fmu_dir, tmp_path):
+    """Indexed by ticks since the trigger, the memory works at 90 BPM just as well."""
+    loaded = load_scenario(SCENARIOS / "tracking_offset_free_mpc.yaml")
+    raw = dict(loaded.raw, name="of_90bpm")
+    raw["plant"] = dict(raw["plant"], fmus=dict(raw["plant"]["fmus"], Phantom={
+        "path": "builtin:Phantom", "parameters": {"heart_rate": 90}}))
+    s = run_scenario(parse_scenario(raw, "90bpm", loaded.base_dir), tmp_path)
+    assert s["controller"]["beats"] >= 40
+    assert s["tracking"]["nrmse_pct"] <= 6.0 and s["controller"]["last_convergence_mm"] < 0.01
+
+
 def test_fig4_and_table2_are_drawn(table):
     out, _ = table
     made = make_report([out / f"tracking_{k}" / "run.h5" for k in ("pid", "mpc", "offset_free_mpc")],
