@@ -174,15 +174,13 @@ class Master:
             hi[j] = np.inf if lim.max is None else lim.max
         self.act_lo, self.act_hi = lo, hi
 
+    def unit_of(self, channel: str) -> str:
+        """The unit an FMU declares for '<fmu>.<variable>' ('' if none)."""
+        f, v = split_channel(channel)
+        return self._unit(f).var(v).unit or ""
+
     def units_of_record(self) -> list[tuple[str, str]]:
-        out = []
-        for ch in self.record:
-            if ch in self.actuators:
-                out.append((ch, self._unit(split_channel(ch)[0]).var(split_channel(ch)[1]).unit or ""))
-            else:
-                f, v = split_channel(ch)
-                out.append((ch, self._unit(f).var(v).unit or ""))
-        return out
+        return [(ch, self.unit_of(ch)) for ch in self.record]
 
     # ---------------------------------------------------------------- run
     def initialise(self) -> None:
@@ -218,12 +216,10 @@ class Master:
         ctl_stream = None
         if ctrl is not None:
             log_ch = list(ctrl.log_channels)
-            units = {c: u for c, u in self.units_of_record()}
             ch = [("time", "s")]
-            ch += [(f"measured.{m}", self._unit(split_channel(m)[0]).var(split_channel(m)[1]).unit or "")
-                   for m in self.measurements]
-            ch += [(f"command.{a}", units.get(a, "")) for a in self.actuators]
-            ch += [(f"raw_command.{a}", units.get(a, "")) for a in self.actuators]
+            ch += [(f"measured.{m}", self.unit_of(m)) for m in self.measurements]
+            ch += [(f"command.{a}", self.unit_of(a)) for a in self.actuators]
+            ch += [(f"raw_command.{a}", self.unit_of(a)) for a in self.actuators]
             ch += [(n, u) for n, u in log_ch] + [("time_us", "us")]
             ctl_rows = max(1, int(round(sc.output.flush_every / sc.controller.period)))
             ctl_stream = recorder.stream("controller", ch, ctl_rows)

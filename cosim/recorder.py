@@ -144,6 +144,7 @@ class Recorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.partial_error: str | None = None
+        self.broken = False  # HDF5 failed a write: the file must not be written again
         self.file = h5py.File(self.path, "w", libver="latest")
         for key, value in attrs.items():
             self.file.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
@@ -207,6 +208,7 @@ class Recorder:
             pass
         self.file = None
         gc.collect()
+        self.broken = broken
         if broken:
             return  # HDF5 cannot write this file any more; summary.json carries the status
         try:

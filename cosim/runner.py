@@ -116,16 +116,12 @@ class _Signals:
         return False
 
 
-def run_dir_of(out_dir: Path, name: str) -> Path:
-    return Path(out_dir) / name
-
-
 def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                  controller=None) -> dict:
     """Run one (already expanded) scenario; returns its summary, raises RunFailed."""
     sc = loaded.scenario
     out_dir = (Path(out_dir) if out_dir is not None else loaded.base_dir / sc.output.dir).resolve()
-    run_dir = run_dir_of(out_dir, sc.name)
+    run_dir = out_dir / sc.name
     run_dir.mkdir(parents=True, exist_ok=True)
     h5_path, summary_path = run_dir / "run.h5", run_dir / "summary.json"
     summary_path.unlink(missing_ok=True)
@@ -178,9 +174,10 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
             with open_run(h5_path) as f:
                 summary |= summarise(f, loaded, dict(sc.plant.limits), wall)
                 beats = beat_table(f)
-            if beats is not None:
+            # A file HDF5 failed to write is only read from here on (see Recorder.close).
+            if beats is not None and not recorder.broken:
                 write_beats(h5_path, beats)
-            if hasattr(controller, "write_results"):
+            if hasattr(controller, "write_results") and not recorder.broken:
                 controller.write_results(h5_path)
         except Exception as exc:  # the file may be truncated by the fault itself
             summary["summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
