@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
@@ -65,6 +66,7 @@ def execute(item: RunItem) -> RunResult:
     from .runner import RunFailed, run_scenario
     from .scenario import ScenarioError, parse_scenario
 
+    os.environ["ICPWB_QUIET"] = "1"  # per-iteration lines of parallel runs would interleave
     try:
         loaded = parse_scenario(item.raw, item.source, Path(item.base_dir))
         summary = run_scenario(loaded, Path(item.out_dir))

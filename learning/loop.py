@@ -15,6 +15,7 @@ Phases, beat by beat (a beat = the time between two triggers of the tracking lay
 """
 from __future__ import annotations
 
+import os
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -211,7 +212,7 @@ class LearningController:
                       f"max mean increase {s['icp']['max_mean_increase_pct']:.2f} %")
 
     def _say(self, text: str) -> None:
-        if self.verbose:
+        if self.verbose and not os.environ.get("ICPWB_QUIET"):
             print(text, file=sys.stderr, flush=True)
 
     # -- results -------------------------------------------------------------------
