@@ -37,17 +37,21 @@ class MessageLog:
 
     fmpy's logger proxy (needed for the variadic FMI logger) holds a single process-wide
     Python callback, so all instances share one callbacks struct and the messages are
-    routed by instance name.
+    routed by instance name. Every message gets a sequence number, so that an error
+    quotes only what the FMU logged during the failing call; a message under an unknown
+    instance name is kept aside rather than dropped.
     """
 
     _routes: dict[bytes, "MessageLog"] = {}
     _callbacks: fmi2CallbackFunctions | None = None
     _counter = 0
+    seq = 0  # sequence number of the last message logged by any instance
+    _unrouted: list[tuple[int, str]] = []
 
     def __init__(self, name: str, keep: int = 50):
         MessageLog._counter += 1
         self.instance_name = f"{name}#{MessageLog._counter}"
-        self.messages: list[str] = []
+        self.messages: list[tuple[int, str]] = []
         self.keep = keep
         MessageLog._routes[self.instance_name.encode()] = self
 
@@ -64,15 +68,20 @@ class MessageLog:
 
     @classmethod
     def _log(cls, env, instance, status, category, message) -> None:
-        target = cls._routes.get(instance)
-        if target is None:
-            return
         label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
-        target.messages.append(f"[{label}] {message.decode(errors='replace')}")
-        del target.messages[:-target.keep]
+        cls.seq += 1
+        entry = (cls.seq, f"[{label}] {message.decode(errors='replace')}")
+        target = cls._routes.get(instance)
+        box, keep = (target.messages, target.keep) if target is not None else (cls._unrouted, 50)
+        box.append(entry)
+        del box[:-keep]
 
-    def last(self) -> str:
-        return self.messages[-1] if self.messages else "(the FMU logged no message)"
+    def last(self, since: int = 0) -> str:
+        """The last message logged after sequence number `since` (this instance's first)."""
+        for box in (self.messages, MessageLog._unrouted):
+            if box and box[-1][0] > since:
+                return box[-1][1]
+        return "(the FMU logged no message)"
 
     def release(self) -> None:
         MessageLog._routes.pop(self.instance_name.encode(), None)
@@ -172,6 +181,7 @@ class FMUInstance:
         """Parameters and start values, before initialisation (Real or Integer)."""
         for name, value in values.items():
             v = self.var(name)
+            seq = MessageLog.seq
             if v.causality not in ("parameter", "input") and v.variability == "constant":
                 raise FMUError(f"{self.name}: '{name}' is a constant and cannot be set")
             try:
@@ -182,30 +192,34 @@ class FMUInstance:
                 else:
                     self.slave.setReal([v.vr], [float(value)])
             except Exception:
-                raise FMUError(f"{self.name}: cannot set '{name}' = {value}: {self.log.last()}") from None
+                raise FMUError(f"{self.name}: cannot set '{name}' = {value}: {self.log.last(seq)}") from None
 
     def initialise(self, start_time: float = 0.0) -> None:
+        seq = MessageLog.seq
         try:
             self.slave.setupExperiment(startTime=start_time)
             self.slave.enterInitializationMode()
         except Exception:
-            raise FMUError(f"{self.name}: initialisation failed: {self.log.last()}") from None
+            raise FMUError(f"{self.name}: initialisation failed: {self.log.last(seq)}") from None
 
     def exit_initialisation(self) -> None:
+        seq = MessageLog.seq
         try:
             self.slave.exitInitializationMode()
         except Exception:
-            raise FMUError(f"{self.name}: initialisation failed: {self.log.last()}") from None
+            raise FMUError(f"{self.name}: initialisation failed: {self.log.last(seq)}") from None
 
     # -- hot path ----------------------------------------------------------------
     def real_port(self, names: list[str], buffer: np.ndarray | None = None) -> "RealPort":
         return RealPort(self, [self.var(n).vr for n in names], buffer)
 
     def do_step(self, t: float, h: float) -> None:
+        seq = MessageLog.seq
         status = self._do_step(self._comp, t, h, 1)
         if status > FMI2_WARNING:
-            label = _LABELS[status] if status < len(_LABELS) else str(status)
-            raise FMUStepError(f"{self.name}: doStep at t={t:.6g} s returned {label}: {self.log.last()}")
+            label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
+            raise FMUStepError(f"{self.name}: doStep at t={t:.9g} s returned {label}: "
+                               f"{self.log.last(seq)}")
 
     def close(self) -> None:
         if self._closed:
@@ -243,13 +257,15 @@ class RealPort:
 
     def get(self) -> np.ndarray:
         if self.n:
+            seq = MessageLog.seq
             status = self.fmu._get_real(self.fmu._comp, self.vrs, self.n, self.buf)
             if status > FMI2_WARNING:
-                raise FMUStepError(f"{self.fmu.name}: getReal failed: {self.fmu.log.last()}")
+                raise FMUStepError(f"{self.fmu.name}: getReal failed: {self.fmu.log.last(seq)}")
         return self.values
 
     def set(self) -> None:
         if self.n:
+            seq = MessageLog.seq
             status = self.fmu._set_real(self.fmu._comp, self.vrs, self.n, self.buf)
             if status > FMI2_WARNING:
-                raise FMUStepError(f"{self.fmu.name}: setReal failed: {self.fmu.log.last()}")
+                raise FMUStepError(f"{self.fmu.name}: setReal failed: {self.fmu.log.last(seq)}")

@@ -202,3 +202,14 @@ def test_wrong_guid_is_refused(fmu_dir):
         other.instantiate(callbacks=MessageLog.callbacks())
     assert "GUID mismatch" in unit.log.last()
     unit.close()
+
+
+def test_an_error_quotes_only_what_the_failing_call_logged(fmu_dir):
+    unit = _initialised(fmu_dir / "Motor.fmu")
+    with pytest.raises(FMICallException):
+        unit.slave.setReal([unit.var("current").vr], [float("inf")])
+    before = MessageLog.seq
+    unit.slave.doStep(currentCommunicationPoint=0.0, communicationStepSize=0.01)
+    assert unit.log.last(before) == "(the FMU logged no message)"  # not the old complaint
+    assert "non-finite value" in unit.log.last()
+    unit.close()
