@@ -6,29 +6,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .figures import pyplot, save_figure
 from .metrics import beat_table
 from .recorder import open_run
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig, out: Path, stem: str) -> list[Path]:
-    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
-    for p in paths:
-        fig.savefig(p, dpi=130, bbox_inches="tight")
-    return paths
-
-
 def traces_figure(f, out: Path) -> list[Path]:
     """All recorded plant traces against time, one panel each."""
-    plt = _plt()
+    plt = pyplot()
     tr = f["traces"]
     time = tr["time"][:]
     names = [n for n in tr if n != "time"]
@@ -41,9 +26,7 @@ def traces_figure(f, out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
     fig.suptitle(f"{f.attrs.get('scenario_name', '')}: {f.attrs.get('status', '')}")
-    paths = _save(fig, out, "traces")
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out, "traces")
 
 
 def beats_tables(f, out: Path) -> list[Path]:
@@ -94,7 +77,7 @@ def _controller(f, name: str) -> np.ndarray | None:
 def tracking_figure(runs: list[tuple[str, object]], out: Path) -> list[Path]:
     """The paper's Fig. 4: position (top) and current (bottom) of each controller
     against the reference, one column per run."""
-    plt = _plt()
+    plt = pyplot()
     cols = [(label, f) for label, f in runs if _controller(f, "reference_mm") is not None]
     if not cols:
         return []
@@ -119,9 +102,7 @@ def tracking_figure(runs: list[tuple[str, object]], out: Path) -> list[Path]:
     axes[0, 0].legend(fontsize=8, loc="upper right")
     t_end = min(float(_controller(f, "time")[-1]) for _, f in cols)
     axes[0, 0].set_xlim(max(0.0, t_end - 3.0), t_end)  # the last three beats, as in Fig. 4
-    paths = _save(fig, out, "tracking")
-    plt.close(fig)
-    return paths
+    return save_figure(fig, out, "tracking")
 
 
 def tracking_table(runs: list[tuple[str, Path]], out: Path) -> list[Path]:

@@ -25,33 +25,14 @@ from typing import Any
 import h5py
 import numpy as np
 
+from cosim.figures import pyplot, save_figure
+
 MAX_SNAPSHOTS = 6  # posterior columns of Fig. 5
 NAN = float("nan")
 POSTERIOR = ("mean", "std", "acquisition", "after_iteration", "next_delay_s", "next_magnitude_mm")
 
 
 # -- helpers -------------------------------------------------------------------------
-
-
-def _plt() -> Any:
-    """pyplot on the non-interactive Agg backend."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _save(fig: Any, out: Path, stem: str) -> list[Path]:
-    """Write `fig` as `<stem>.png` and `<stem>.pdf` into `out`, close it, return the paths."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = [out / f"{stem}.png", out / f"{stem}.pdf"]
-    for p in paths:
-        fig.savefig(p, dpi=130, bbox_inches="tight")
-    _plt().close(fig)
-    return paths
 
 
 def _attr(f: h5py.File, name: str) -> float:
@@ -86,7 +67,7 @@ def _signal_figure(f: h5py.File, t0: float, t1: float, figsize: tuple[float, flo
                    ) -> tuple[Any, Any, Any]:
     """A two-panel figure over [t0, t1]: ICP on top, motor position and reference below.
     Returns (figure, ICP axes, position axes)."""
-    plt = _plt()
+    plt = pyplot()
     fig, (ax_icp, ax_pos) = plt.subplots(2, 1, sharex=True, figsize=figsize,
                                          gridspec_kw={"height_ratios": [3, 2]})
     traces, controller = f.get("traces"), f.get("controller")
@@ -143,7 +124,7 @@ def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
     if not cols:
         return []
 
-    plt = _plt()
+    plt = pyplot()
     from matplotlib.ticker import MaxNLocator
 
     fig, axes = plt.subplots(len(rows), len(cols), sharex=True, sharey=True, squeeze=False,
@@ -170,7 +151,7 @@ def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
                 ax.set_xlabel("delay [s]", fontsize=8)
     fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="lower center", ncol=2,
                fontsize=8, bbox_to_anchor=(0.5, -0.03), frameon=False)
-    return _save(fig, out, "bo_posterior")
+    return save_figure(fig, out, "bo_posterior")
 
 
 def bo_iterations_figure(f: h5py.File, out: Path, first: int = 6) -> list[Path]:
@@ -198,7 +179,7 @@ def bo_iterations_figure(f: h5py.File, out: Path, first: int = 6) -> list[Path]:
         ax_icp.text(start, 1.01, f"{int(number)}", transform=ax_icp.get_xaxis_transform(),
                     ha="center", va="bottom", fontsize=8)
     ax_icp.set_title(f"first {k} BO iterations{note}", fontsize=9, pad=14)
-    return _save(fig, out, "bo_iterations")
+    return save_figure(fig, out, "bo_iterations")
 
 
 def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> list[Path]:
@@ -228,7 +209,7 @@ def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> lis
                      f"magnitude {_fmt(_attr(f, 'theta_best_magnitude_mm'), '.3f')} mm; "
                      f"amplification {_fmt(_attr(f, 'amplification'), '.2f')}", fontsize=9)
     ax_icp.margins(y=0.35)
-    return _save(fig, out, "final_modulation")
+    return save_figure(fig, out, "final_modulation")
 
 
 def table3(f: h5py.File, out: Path) -> list[Path]:
