@@ -11,8 +11,8 @@ They read the `/learning` group of a run file (an open h5py File, from
 - `learning_figures`: all of them, and nothing for a run without a learning layer.
 
 Each function writes into the folder `out` and returns the paths it wrote: figures as
-PNG and PDF, tables as Markdown and CSV. The module imports nothing from `cosim`, so
-that `cosim.report` can import it at module level.
+PNG and PDF (through `cosim.figures`), tables as Markdown and CSV. `cosim.report`
+registers `learning_figures` among the per-run figures.
 """
 from __future__ import annotations
 
