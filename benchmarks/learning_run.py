@@ -5,8 +5,8 @@
 First the whole experiment is timed as a user runs it (median of the repeats, with the
 real-time factor). Then one more run under cProfile attributes the time to FMU stepping
 (doStep and the get/set calls into the FMUs), the controller (trigger, reference,
-observer, QP), the GP (fit and acquisition) and logging (HDF5 blocks and the final
-groups). The profiler slows Python code more than C code, so the split is reported as
+observer, QP), the GP (fit and acquisition), the learning results written as they arise
+(learning.io) and logging (HDF5 blocks of the traces). The profiler slows Python code more than C code, so the split is reported as
 shares of the profiled run, next to the unprofiled wall time.
 """
 from __future__ import annotations
@@ -26,11 +26,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 PARTS = {  # part -> (file suffix, function name) pairs whose cumulative time it owns
     "FMU stepping": [("cosim/fmu.py", "do_step"), ("cosim/fmu.py", "get"), ("cosim/fmu.py", "set")],
-    "controller (tracking)": [("control/tracking.py", "step")],  # minus the GP, see below
+    "controller (tracking)": [("control/tracking.py", "step")],  # minus the next two, see below
     "GP fit + acquisition": [("learning/bo.py", "tell"), ("learning/bo.py", "ask"),
                              ("learning/bo.py", "posterior")],
-    "logging (HDF5)": [("cosim/recorder.py", "write"), ("cosim/recorder.py", "close"),
-                       ("learning/loop.py", "write_results"), ("cosim/recorder.py", "write_beats")],
+    "learning results (HDF5)": [("learning/io.py", f) for f in ("iteration", "period", "posterior",
+                                                                 "info")],
+    "logging (HDF5)": [("cosim/recorder.py", "write"), ("cosim/recorder.py", "close")],
 }
 
 
@@ -82,8 +83,9 @@ def main() -> int:
         prof.disable()
         profiled = time.perf_counter() - t0
         shares = split(pstats.Stats(prof))
-        # The GP runs inside the controller's tick (at a beat boundary): count it once.
-        shares["controller (tracking)"] -= shares["GP fit + acquisition"]
+        # The GP and the learning results run inside the controller's tick (at a beat
+        # boundary): count them once.
+        shares["controller (tracking)"] -= shares["GP fit + acquisition"] + shares["learning results (HDF5)"]
         print(f"  GP fit + acquisition, unprofiled: {summary['controller']['gp_time_s']:.2f} s of the "
               f"{wall:.2f} s")
         print(f"\nprofiled run: {profiled:.2f} s wall (profiler overhead included)")

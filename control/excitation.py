@@ -1,6 +1,6 @@
 """Excitation for system identification: a gentle position hold plus a PRBS (and chirp) current.
 
-`PRBSHold` follows cosim.controller_api. It measures the motor position only (the real
+`PRBSHold` is a cosim.plugins.Controller. It measures the motor position only (the real
 bench has no velocity sensor; the hold loop differentiates the position itself) and
 commands the motor current:
 
@@ -33,10 +33,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from cosim.plugins import Controller
+
 DEFAULT_LEVELS_MM = (1.15, 1.0, 1.3, 0.8, 1.6, 0.7, 1.8, 1.15, 1.45, 0.9, 1.25, 1.7)
 
 
-class PRBSHold:
+class PRBSHold(Controller):
     def __init__(self, levels_mm=DEFAULT_LEVELS_MM, level_s: float = 5.0, ramp_mm_s: float = 0.5,
                  amplitude_a: float = 0.4, bit_s: float = 0.01,
                  chirp_amplitude_a: float = 0.0, chirp_f0_hz: float = 0.5,
@@ -78,6 +80,7 @@ class PRBSHold:
         self.u_max = float(max_current_a)
         self.settle_s = float(settle_s)
         self.measurements = [measurement]
+        self.measurement_units = {measurement: "mm"}
         self.actuators = [actuator]
         self.log_channels = [("excitation_A", "A"), ("setpoint_mm", "mm")]
         self.reset(None)

@@ -10,14 +10,14 @@ The augmented pair must be detectable (Pannocchia & Bemporad 2007):
 With an exact integrator in A (position = sum of velocity) the output model fails this
 test: a constant position offset and a shifted position state look the same.
 `detectability` reports the smallest singular value of that matrix so the choice can be
-checked on the identified model.
+checked on the identified model. `StateObserver` estimates x alone, for the MPC without a
+disturbance model.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import place_poles
 
 
 class NotDetectable(ValueError):
@@ -48,6 +48,39 @@ def detectability(A: np.ndarray, C: np.ndarray, dm: DisturbanceModel) -> float:
     return float(np.linalg.svd(M, compute_uv=False)[-1])
 
 
+def observer_gain(A: np.ndarray, C: np.ndarray, poles) -> np.ndarray:
+    """L such that A - L C has the requested poles (pole placement on the dual pair)."""
+    from scipy.signal import place_poles  # here: scipy.signal takes 0.5 s, loads scipy.optimize
+
+    res = place_poles(A.T, C.reshape(-1, 1), np.asarray(poles, float))
+    return res.gain_matrix.T.ravel()
+
+
+class StateObserver:
+    """Luenberger observer of x alone, with a known constant input bias (the MPC without
+    a disturbance model)."""
+
+    def __init__(self, A, B, C, poles, bias: float = 0.0):
+        self.A, self.B, self.C = np.asarray(A), np.asarray(B).ravel(), np.asarray(C).ravel()
+        self.L = observer_gain(self.A, self.C, poles)
+        self.z = np.zeros(2)
+        self.bias = bias
+
+    def reset(self, x0) -> None:
+        self.z = np.array(x0, float)
+
+    def update(self, u: float, y: float) -> None:
+        self.z = self.A @ self.z + self.B * (u + self.bias) + self.L * (y - self.C @ self.z)
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.z
+
+    @property
+    def d(self) -> float:
+        return self.bias
+
+
 class Observer:
     """Luenberger observer of [x; d] with poles placed by scipy (pole placement on the dual)."""
 
@@ -63,8 +96,7 @@ class Observer:
         self.Aa = np.block([[A, dm.Bd.reshape(n, 1)], [np.zeros((1, n)), np.ones((1, 1))]])
         self.Ba = np.concatenate([B, [0.0]])
         self.Ca = np.concatenate([C.ravel(), [dm.Cd]])
-        res = place_poles(self.Aa.T, self.Ca.reshape(-1, 1), np.asarray(poles, float))
-        self.L = res.gain_matrix.T.ravel()  # Aa - L Ca has the requested poles
+        self.L = observer_gain(self.Aa, self.Ca, poles)
         self.n = n
         self.dm = dm
         self.z = np.zeros(n + 1)

@@ -1,12 +1,13 @@
-"""The tracking layer as one controller: QRS trigger -> pulse reference -> PID or MPC.
+"""The tracking layer as one controller: a reference stage and an inner strategy.
 
-It honours cosim.controller_api: every tick it reads the measured motor position and
-ECG, detects QRS complexes, runs the pulse reference (a new pulse starts on a
-detection only once the previous pulse has ended; in between, the baseline), and asks
-the inner controller for the current:
-  * "pid": the PID baseline;
-  * "mpc": the MPC with a plain state observer (no disturbance model);
-  * "offset_free_mpc": the MPC with the disturbance observer, whose estimates of the
+Every tick the controller reads the measured motor position and ECG. The reference
+stage (`PulseReference`) detects QRS complexes and runs the pulse reference: a new pulse
+starts on a detection only once the previous pulse has ended; in between, the baseline.
+The strategy turns the reference into the motor current:
+  * `PIDStrategy`: the PID baseline;
+  * `MPCStrategy`: the MPC with a plain state observer and the identified nominal input
+    bias, fixed (no disturbance model);
+  * `OffsetFreeStrategy`: the MPC with the disturbance observer, whose estimates of the
     last beat (indexed by ticks since the trigger) are fed into the next beat's
     predictions, d_hat(k+i-T).
 A learning loop can change the pulse shape between beats (`request_shape`) and is told
@@ -14,17 +15,18 @@ about each completed beat through `on_period`.
 """
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
+from cosim.plugins import Controller
+
+from .model import IdentifiedModel
 from .mpc import CondensedMPC, Limits
-from .observer import DisturbanceMemory, DisturbanceModel, Observer, detectability
+from .observer import DisturbanceMemory, DisturbanceModel, Observer, StateObserver, detectability
 from .pid import PID, damped_integrator, simc_tuning
 from .reference import PulseShape
-from .sysid import IdentifiedModel
 from .trigger import QRSDetector
 
 
@@ -39,143 +41,42 @@ class Period:
     convergence_mm: float  # max |d'_k - d_k| over the beat (inf until two beats are stored)
 
 
-class TrackingController:
-    def __init__(self, kind: str, model: IdentifiedModel, shape: PulseShape,
-                 horizon: int = 15, disturbance: str = "input",
-                 observer_poles=(0.1, 0.15, 0.2), state_poles=(0.5, 0.55),
-                 periodic_memory: bool = True, memory_lag: int = 2, memory_gain: float = 0.5,
-                 pid_tau_c: float = 0.1,
-                 limits: Limits = Limits(), measurements=("Motor.position", "Phantom.ecg"),
-                 actuator: str = "Motor.current", dt: float = 0.01, solver: str = "daqp"):
-        if kind not in ("pid", "mpc", "offset_free_mpc"):
-            raise ValueError(f"unknown tracking controller '{kind}'")
-        if abs(model.dt - dt) > 1e-12:
-            raise ValueError(f"the identified model has dt={model.dt} s but the controller "
-                             f"period is {dt} s")
-        self.kind, self.model, self.dt = kind, model, dt
-        self.shape = shape
+# --------------------------------------------------------------------- reference stage
+class PulseReference:
+    """QRS trigger -> pulse of the current shape, its preview over the horizon, and the
+    beat bookkeeping (pending shape, `on_period`). `new_period` is called when a beat
+    ends and returns its convergence measure [mm] for `Period`."""
+
+    def __init__(self, shape: PulseShape, dt: float, horizon: int,
+                 new_period: Callable[[], float] = lambda: float("nan")):
+        self.shape, self.dt, self.N, self.new_period = shape, dt, horizon, new_period
         self.pending: PulseShape | None = None
-        self.measurements = list(measurements)
-        self.actuators = [actuator]
-        self.log_channels = [("reference_mm", "mm"), ("trigger", "1"), ("pulse_phase", "1"),
-                             ("d_hat", "A" if disturbance == "input" else "mm"),
-                             ("d_convergence_mm", "mm"), ("qp_status", "1")]
-        A, B, C = model.A, model.B.ravel(), model.C.ravel()
-        self.N = horizon
-        self.limits = limits
-        self.disturbance = disturbance
-        self.periodic = periodic_memory and kind == "offset_free_mpc"
-        self.memory_lag = memory_lag
-        self.detect_sv = None
-        if kind == "pid":
-            if model.a is not None and model.b is not None:
-                a, b, k = model.a, model.b, model.k or 0.0
-            else:
-                (a, b), k = damped_integrator(A, B, dt), 0.0
-            self.pid_gains = simc_tuning(a, b, dt, pid_tau_c, k)
-            self.pid = PID(self.pid_gains, dt, limits.u)
-        else:
-            self.mpc = CondensedMPC(A, B, horizon, limits, solver=solver)
-            if kind == "offset_free_mpc":
-                self.dm = DisturbanceModel.of(disturbance, B)
-                self.detect_sv = detectability(A, C, self.dm)
-                self.obs = Observer(A, B, C, self.dm, observer_poles)
-            else:  # plain state observer, with the nominal bias as a known input
-                self.dm = DisturbanceModel.of("input", B)
-                self.obs = _StateObserver(A, B, C, state_poles)
-                self.obs.bias = model.bias_at(shape.baseline_mm)
-        self.d_nominal = model.bias_at(shape.baseline_mm)
-        # The convergence measure in mm: an input disturbance (A) through the model's
-        # static gain C (I - A)^-1 B, so that epsilon = 0.01 mm means the same for both.
-        self.mm_per_unit = 1.0
-        if kind == "offset_free_mpc" and disturbance == "input":
-            self.mm_per_unit = float(abs(C @ np.linalg.solve(np.eye(2) - A, B)))
-        self.memory = DisturbanceMemory(capacity=int(round(3.0 / dt)), gain=memory_gain)
         self.on_period: Callable[[Period], None] | None = None
         self._r = np.zeros(horizon)
-        self._d = np.zeros(horizon)
         self._steps = np.arange(1, horizon + 1)
-        self.reset(None)
+        self.reset()
 
-    # -- protocol ------------------------------------------------------------------
-    def reset(self, ctx) -> None:
+    def reset(self) -> None:
         self.qrs = QRSDetector(fs=1.0 / self.dt)
         self.k = -1
         self.k_trig: int | None = None
         self.beats = 0
         self.triggers_ignored = 0
-        self.memory = DisturbanceMemory(capacity=self.memory.capacity, gain=self.memory.gain)
-        if self.kind == "pid":
-            self.pid.reset()
-        else:
-            self.obs.reset(np.array([self.shape.baseline_mm, 0.0]))
-            if self.kind == "offset_free_mpc" and self.dm.kind == "input":
-                self.obs.z[-1] = self.d_nominal  # start the estimate at the identified bias
 
-    def step(self, t: float, y: np.ndarray, u: np.ndarray, log: np.ndarray) -> None:
+    def update(self, t: float, ecg: float) -> tuple[bool, int]:
+        """One tick: (QRS detected, ticks since the running pulse's trigger or -1)."""
         self.k += 1
-        pos, ecg = float(y[0]), float(y[1])
         trig = self.qrs.update(ecg)
         if trig:
             self._trigger(t)
-        phase = -1 if self.k_trig is None else self.k - self.k_trig
-        r_now = self._reference(phase)
-        status = 1
-        if self.kind == "pid":
-            cmd = self.pid.step(r_now, pos)
-        else:
-            self._preview(phase)
-            x0 = self.obs.x
-            if self.kind == "offset_free_mpc":
-                d_now = self.obs.d
-                if self.periodic and phase >= 0:
-                    self.memory.predict(phase, self.N, self._period_ticks(), self._d, d_now)
-                else:
-                    self._d[:] = d_now
-                if self.dm.kind == "output":
-                    w_pos, w_vel = self._d, None
-                else:
-                    w_pos, w_vel = self.mpc.gam_p @ self._d, self.mpc.gam_v @ self._d
-                cmd, status = self.mpc.solve(x0, self._r, w_pos, w_vel)
-            else:  # no observer: the identified nominal input bias, fixed
-                self._d[:] = self.d_nominal
-                cmd, status = self.mpc.solve(x0, self._r, self.mpc.gam_p @ self._d,
-                                             self.mpc.gam_v @ self._d)
-            self.obs.update(cmd, pos)
-            if self.kind == "offset_free_mpc" and phase >= 0:
-                self.memory.record(phase - self.memory_lag, self.obs.d)
-        u[0] = cmd
-        log[0] = r_now
-        log[1] = 1.0 if trig else 0.0
-        log[2] = phase
-        log[3] = self.obs.d if self.kind == "offset_free_mpc" else 0.0
-        conv = self.memory.convergence * self.mm_per_unit
-        log[4] = conv if np.isfinite(conv) else -1.0
-        log[5] = status
-
-    def summary(self) -> dict:
-        out = {"kind": self.kind, "beats": self.beats, "triggers_ignored": self.triggers_ignored,
-               "horizon": self.N}
-        if self.kind != "pid":
-            out["qp_failures"] = self.mpc.failures
-        if self.kind == "offset_free_mpc":
-            out |= {"disturbance_model": self.disturbance, "periodic_memory": self.periodic,
-                    "detectability_sv": self.detect_sv,
-                    "last_convergence_mm": (self.memory.convergence * self.mm_per_unit
-                                            if np.isfinite(self.memory.convergence) else None)}
-        return out
-
-    # -- reference -----------------------------------------------------------------
-    def request_shape(self, shape: PulseShape) -> None:
-        """Use this shape from the next pulse on (the current pulse is finished as it is)."""
-        self.pending = shape
+        return trig, -1 if self.k_trig is None else self.k - self.k_trig
 
     def _trigger(self, t: float) -> None:
         if self.k_trig is not None and (self.k - self.k_trig) * self.dt < self.shape.length_s:
             self.triggers_ignored += 1  # a pulse is still running: no new pulse
             return
         if self.k_trig is not None:
-            conv = self.memory.new_period() * self.mm_per_unit if self.periodic else float("nan")
+            conv = self.new_period()
             if self.on_period is not None:
                 self.on_period(Period(self.beats, self.k_trig * self.dt, t, self.shape, conv))
         if self.pending is not None:
@@ -183,67 +84,216 @@ class TrackingController:
         self.k_trig = self.k
         self.beats += 1
 
-    def _period_ticks(self) -> int | None:
-        rr = self.qrs.rr_s
-        return None if rr is None else int(round(rr / self.dt))
-
-    def _reference(self, phase: int) -> float:
+    def now(self, phase: int) -> float:
         return self.shape.baseline_mm if phase < 0 else self.shape.position(phase * self.dt)
 
-    def _preview(self, phase: int) -> None:
+    def preview(self, phase: int) -> np.ndarray:
         """r_{k+1..k+N}: the current pulse, then the next one expected after one RR interval."""
         if phase < 0:
             self._r[:] = self.shape.baseline_mm
-            return
+            return self._r
         ahead = (phase + self._steps) * self.dt
         rr = self.qrs.rr_s
         if rr is not None and rr > self.shape.length_s:
             ahead = np.where(ahead >= rr, ahead - rr, ahead)
         self._r[:] = self.shape.position(ahead)
+        return self._r
+
+    def period_ticks(self) -> int | None:
+        """The expected beat length in ticks (None while there is no RR estimate)."""
+        rr = self.qrs.rr_s
+        return None if rr is None else int(round(rr / self.dt))
 
 
-class _StateObserver:
-    """Luenberger observer of x alone (for the MPC without disturbance model)."""
+# --------------------------------------------------------------------------- strategies
+class Strategy:
+    """Reference -> current; the defaults are those of a strategy without disturbance
+    estimate or memory."""
 
-    def __init__(self, A, B, C, poles):
-        from scipy.signal import place_poles
+    kind = ""
+    d_unit = "A"  # of the logged d_hat
+    d_hat = 0.0  # the logged disturbance estimate
+    convergence_mm = float("inf")  # of the disturbance memory (inf: none yet)
 
-        self.A, self.B, self.C = np.asarray(A), np.asarray(B).ravel(), np.asarray(C).ravel()
-        self.L = place_poles(self.A.T, self.C.reshape(-1, 1), np.asarray(poles)).gain_matrix.T.ravel()
-        self.z = np.zeros(2)
-        self.bias = 0.0
+    def reset(self, baseline_mm: float) -> None:
+        raise NotImplementedError
 
-    def reset(self, x0) -> None:
-        self.z = np.array(x0, float)
+    def command(self, pos: float, phase: int, r_now: float,
+                ref: PulseReference) -> tuple[float, int]:
+        """(current, QP status) for this tick; the strategy's observer sees `pos`."""
+        raise NotImplementedError
 
-    def update(self, u: float, y: float) -> None:
-        self.z = self.A @ self.z + self.B * (u + self.bias) + self.L * (y - self.C @ self.z)
+    def new_period(self) -> float:
+        """A beat ended: its convergence measure [mm] (nan: no memory)."""
+        return float("nan")
+
+    def summary(self) -> dict:
+        return {}
+
+
+class PIDStrategy(Strategy):
+    """The PID baseline, SIMC-tuned on the identified model."""
+
+    kind = "pid"
+
+    def __init__(self, model: IdentifiedModel, dt: float, tau_c: float = 0.1,
+                 u_limits: tuple[float, float] = Limits().u):
+        if model.a is not None and model.b is not None:
+            a, b, k = model.a, model.b, model.k or 0.0
+        else:
+            (a, b), k = damped_integrator(model.A, model.B.ravel(), dt), 0.0
+        self.gains = simc_tuning(a, b, dt, tau_c, k)
+        self.pid = PID(self.gains, dt, u_limits)
+
+    def reset(self, baseline_mm: float) -> None:
+        self.pid.reset()
+
+    def command(self, pos, phase, r_now, ref):
+        return self.pid.step(r_now, pos), 1
+
+
+class MPCStrategy(Strategy):
+    """The MPC with a state observer and the identified nominal input bias, fixed."""
+
+    kind = "mpc"
+
+    def __init__(self, model: IdentifiedModel, baseline_mm: float, horizon: int = 15,
+                 limits: Limits = Limits(), state_poles: Sequence[float] = (0.5, 0.55),
+                 solver: str = "daqp"):
+        A, B, C = model.A, model.B.ravel(), model.C.ravel()
+        self.mpc = CondensedMPC(A, B, horizon, limits, solver=solver)
+        bias = model.bias_at(baseline_mm)
+        self.obs = StateObserver(A, B, C, state_poles, bias)
+        d = np.full(horizon, bias)  # the bias over the horizon: its effect is constant
+        self._w = (self.mpc.gam_p @ d, self.mpc.gam_v @ d)
+
+    def reset(self, baseline_mm: float) -> None:
+        self.obs.reset(np.array([baseline_mm, 0.0]))
+
+    def command(self, pos, phase, r_now, ref):
+        cmd, status = self.mpc.solve(self.obs.x, ref.preview(phase), *self._w)
+        self.obs.update(cmd, pos)
+        return cmd, status
+
+    def summary(self) -> dict:
+        return {"qp_failures": self.mpc.failures}
+
+
+class OffsetFreeStrategy(Strategy):
+    """The MPC with a disturbance observer and (optionally) the periodic memory of d_hat."""
+
+    kind = "offset_free_mpc"
+
+    def __init__(self, model: IdentifiedModel, baseline_mm: float, dt: float, horizon: int = 15,
+                 limits: Limits = Limits(), disturbance: str = "input",
+                 observer_poles: Sequence[float] = (0.1, 0.15, 0.2), periodic_memory: bool = True,
+                 memory_lag: int = 2, memory_gain: float = 0.5, solver: str = "daqp"):
+        A, B, C = model.A, model.B.ravel(), model.C.ravel()
+        self.mpc = CondensedMPC(A, B, horizon, limits, solver=solver)
+        self.dm = DisturbanceModel.of(disturbance, B)
+        self.detect_sv = detectability(A, C, self.dm)
+        self.obs = Observer(A, B, C, self.dm, observer_poles)
+        self.d_nominal = model.bias_at(baseline_mm)  # the estimate starts at the identified bias
+        self.d_unit = "A" if disturbance == "input" else "mm"
+        # The convergence measure in mm: an input disturbance (A) through the model's
+        # static gain C (I - A)^-1 B, so that epsilon = 0.01 mm means the same for both.
+        self.mm_per_unit = 1.0
+        if disturbance == "input":
+            self.mm_per_unit = float(abs(C @ np.linalg.solve(np.eye(2) - A, B)))
+        self.periodic, self.memory_lag = periodic_memory, memory_lag
+        self.memory = DisturbanceMemory(capacity=int(round(3.0 / dt)), gain=memory_gain)
+        self._d = np.zeros(horizon)
+
+    def reset(self, baseline_mm: float) -> None:
+        self.memory = DisturbanceMemory(capacity=self.memory.capacity, gain=self.memory.gain)
+        self.obs.reset(np.array([baseline_mm, 0.0]))
+        if self.dm.kind == "input":
+            self.obs.z[-1] = self.d_nominal
+
+    def command(self, pos, phase, r_now, ref):
+        r = ref.preview(phase)
+        d_now = self.obs.d
+        if self.periodic and phase >= 0:
+            self.memory.predict(phase, self.mpc.N, ref.period_ticks(), self._d, d_now)
+        else:
+            self._d[:] = d_now
+        if self.dm.kind == "output":
+            cmd, status = self.mpc.solve(self.obs.x, r, self._d, None)
+        else:
+            cmd, status = self.mpc.solve(self.obs.x, r, self.mpc.gam_p @ self._d,
+                                         self.mpc.gam_v @ self._d)
+        self.obs.update(cmd, pos)
+        if self.periodic and phase >= 0:
+            self.memory.record(phase - self.memory_lag, self.obs.d)
+        return cmd, status
 
     @property
-    def x(self) -> np.ndarray:
-        return self.z
+    def d_hat(self) -> float:
+        return self.obs.d
 
     @property
-    def d(self) -> float:
-        return self.bias
+    def convergence_mm(self) -> float:
+        return self.memory.convergence * self.mm_per_unit
+
+    def new_period(self) -> float:
+        return self.memory.new_period() * self.mm_per_unit if self.periodic else float("nan")
+
+    def summary(self) -> dict:
+        conv = self.memory.convergence
+        return {"qp_failures": self.mpc.failures, "disturbance_model": self.dm.kind,
+                "periodic_memory": self.periodic, "detectability_sv": self.detect_sv,
+                "last_convergence_mm": conv * self.mm_per_unit if np.isfinite(conv) else None}
 
 
-def from_scenario(loaded) -> TrackingController:
-    """Build the tracking controller a scenario describes (model file relative to it)."""
-    sc = loaded.scenario
-    spec = sc.controller
-    if not spec.model:
-        raise ValueError(f"{loaded.source}: controller.model: the {spec.type} controller needs "
-                         f"an identified model file (make one with `icpwb identify`)")
-    path = Path(spec.model)
-    path = path if path.is_absolute() else loaded.base_dir / path
-    model = IdentifiedModel.load(path)
-    shape = (sc.reference.shape() if sc.reference else PulseShape())
-    lim = sc.plant.limits
-    limits = Limits(pos=(lim["position"].min, lim["position"].max),
-                    vel=(lim["velocity"].min, lim["velocity"].max),
-                    u=(lim["current"].min, lim["current"].max))
-    opts = dict(spec.options)
-    return TrackingController(spec.type, model, shape, limits=limits,
-                              measurements=tuple(spec.measurements), actuator=spec.actuator,
-                              dt=spec.period, **opts)
+# --------------------------------------------------------------------------- controller
+def _of_ref(name: str) -> property:
+    """An attribute of the reference stage, read and set through the controller."""
+    return property(lambda self: getattr(self.ref, name), lambda self, v: setattr(self.ref, name, v))
+
+
+class TrackingController(Controller):
+    """Reference stage + strategy, stepped by the master (measurements: position, ECG)."""
+
+    references = {"position": "reference_mm"}
+
+    def __init__(self, strategy: Strategy, shape: PulseShape, dt: float, horizon: int = 15,
+                 measurements: Sequence[str] = ("Motor.position", "Phantom.ecg"),
+                 actuator: str = "Motor.current"):
+        self.strategy, self.dt = strategy, dt
+        self.ref = PulseReference(shape, dt, horizon, strategy.new_period)
+        self.measurements = list(measurements)
+        self.measurement_units = dict(zip(self.measurements, ("mm", "mV")))
+        self.actuators = [actuator]
+        self.log_channels = [("reference_mm", "mm"), ("trigger", "1"), ("pulse_phase", "1"),
+                             ("d_hat", strategy.d_unit), ("d_convergence_mm", "mm"),
+                             ("qp_status", "1")]
+        self.reset(None)
+
+    # The learning loop reads and sets these between beats.
+    shape, pending, on_period = _of_ref("shape"), _of_ref("pending"), _of_ref("on_period")
+
+    def request_shape(self, shape: PulseShape) -> None:
+        """Use this shape from the next pulse on (the current pulse is finished as it is)."""
+        self.ref.pending = shape
+
+    def reset(self, ctx) -> None:
+        self.ref.reset()
+        self.strategy.reset(self.ref.shape.baseline_mm)
+
+    def step(self, t: float, y: np.ndarray, u: np.ndarray, log: np.ndarray) -> None:
+        pos = float(y[0])
+        trig, phase = self.ref.update(t, float(y[1]))
+        r_now = self.ref.now(phase)
+        u[0], log[5] = self.strategy.command(pos, phase, r_now, self.ref)
+        log[0] = r_now
+        log[1] = 1.0 if trig else 0.0
+        log[2] = phase
+        log[3] = self.strategy.d_hat
+        conv = self.strategy.convergence_mm
+        log[4] = conv if np.isfinite(conv) else -1.0
+
+    def summary(self) -> dict:
+        ref = self.ref
+        return ({"kind": self.strategy.kind, "beats": ref.beats,
+                 "triggers_ignored": ref.triggers_ignored, "horizon": ref.N}
+                | self.strategy.summary())

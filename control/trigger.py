@@ -59,7 +59,6 @@ from statistics import median
 from typing import Any
 
 import numpy as np
-from scipy.signal import butter
 
 # Pan & Tompkins (1985): running estimates are updated with 1/8 of a new peak (1/4 of a
 # search-back peak) and the threshold sits a quarter of the way from noise to signal.
@@ -117,6 +116,8 @@ class QRSDetector:
         self.learn_s = float(learn_s)
         self.order = int(order)
         self.relearn_s = relearn_s
+        from scipy.signal import butter  # here: scipy.signal takes 0.5 s, loads scipy.optimize
+
         b, a = butter(self.order, [lo, hi], btype="bandpass", fs=self.fs)
         # Plain Python floats: arithmetic on numpy scalars is several times slower.
         self._b = [float(v / a[0]) for v in b]

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .beats import per_beat
 from .fmu import FMUInstance
 from .plain import run_coupled
 
@@ -32,12 +33,9 @@ def beat_stats(time: np.ndarray, icp: np.ndarray, heart_rate: float, t_first: fl
     period = 60.0 / heart_rate
     starts = np.arange(t_first, time[-1] - period + 1e-9, period)
     starts = starts[starts >= skip_s]
-    means, amps = [], []
-    for s in starts:
-        m = (time >= s) & (time < s + period)
-        means.append(icp[m].mean())
-        amps.append(icp[m].max() - icp[m].min())
-    return BeatStats(heart_rate, float(np.mean(means)), float(np.mean(amps)), len(starts))
+    table = per_beat(time, icp, np.append(starts, starts[-1] + period))
+    return BeatStats(heart_rate, float(np.mean(table["mean"])), float(np.mean(table["amp"])),
+                     len(starts))
 
 
 def parked_plant(fmu_dir: Path, heart_rate: float, duration: float = 12.0, step: float = 1e-3,

@@ -12,6 +12,7 @@ from models_fmu.build import CATALOG, build_all
 from models_fmu.frontend import ModelError
 from models_fmu.inspect import check_fmu
 
+from . import plugins
 from .fmu import FMUError
 from .scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
 
@@ -39,6 +40,13 @@ def _progress_bar(total: float, desc: str):
         state["last"] = t
 
     return bar, update
+
+
+def _say(text: str) -> None:
+    """A progress line on stderr that does not break the progress bar."""
+    from tqdm import tqdm
+
+    tqdm.write(text, file=sys.stderr)
 
 
 def print_summary(s: dict) -> None:
@@ -81,7 +89,8 @@ def cmd_run(args) -> int:
     loaded = with_seed(runs[0][1], args.seed)
     bar, update = _progress_bar(loaded.scenario.duration, loaded.scenario.name)
     try:
-        summary = run_scenario(loaded, Path(args.out) if args.out else None, progress=update)
+        summary = run_scenario(loaded, Path(args.out) if args.out else None, progress=update,
+                               say=None if args.quiet else _say)
     except RunFailed as exc:
         bar.close()
         print_summary(exc.summary)
@@ -124,25 +133,10 @@ def cmd_batch(args) -> int:
     return 0
 
 
-def cmd_identify(args) -> int:
-    from control.sysid import identify_run
-
-    from .runner import RunFailed, run_scenario
-
-    loaded = load_scenario(args.scenario)
-    bar, update = _progress_bar(loaded.scenario.duration, f"identify {loaded.scenario.name}")
-    try:
-        summary = run_scenario(loaded, Path(args.runs) if args.runs else None, progress=update)
-    except RunFailed as exc:
-        bar.close()
-        print(f"icpwb: error: {exc}", file=sys.stderr)
-        return EXIT_INTERRUPTED if exc.status == "interrupted" else EXIT_FAILED
-    bar.close()
-    model = identify_run(summary["run_file"])
-    out = Path(args.out) if args.out else Path(summary["run_file"]).parent / "model.json"
-    model.save(out)
-    print(model.summary() if hasattr(model, "summary") else model)
-    print(f"model written to {out}")
+def cmd_plugins(args) -> int:
+    """List what is registered: controllers, learners, reports, commands."""
+    for group in (plugins.CONTROLLERS, plugins.LEARNERS, plugins.REPORTS, plugins.COMMANDS):
+        print(f"{group}: {', '.join(plugins.available(group)) or '(none)'}")
     return 0
 
 
@@ -180,6 +174,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?", help=f"scenario YAML (default {DEFAULT_SCENARIO.name})")
     run.add_argument("--out", help="output folder (default: the scenario's output.dir)")
     run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--quiet", action="store_true", help="no progress lines from the controller")
     run.set_defaults(func=cmd_run)
 
     batch = sub.add_parser("batch", help="run scenario files and their sweeps")
@@ -189,12 +184,6 @@ def build_parser() -> argparse.ArgumentParser:
     batch.add_argument("--address", help="Dask scheduler address, e.g. tcp://host:8786")
     batch.add_argument("--out", help="output folder (default: each scenario's output.dir)")
     batch.set_defaults(func=cmd_batch)
-
-    ident = sub.add_parser("identify", help="excite the motor and fit the MPC's (A, B) model")
-    ident.add_argument("scenario", help="an excitation scenario, e.g. scenarios/identify.yaml")
-    ident.add_argument("--out", help="model file (default: <run folder>/model.json)")
-    ident.add_argument("--runs", help="where the excitation run goes (default: its output.dir)")
-    ident.set_defaults(func=cmd_identify)
 
     rep = sub.add_parser("report", help="figures and tables of a run file, or of several side by side")
     rep.add_argument("run", nargs="+", help="RUN.h5 (several: a comparison, e.g. Fig. 4 / Table II)")
@@ -211,6 +200,11 @@ def build_parser() -> argparse.ArgumentParser:
     c = fmu.add_parser("check", help="validate an FMU with fmpy and print its interface")
     c.add_argument("fmu")
     c.set_defaults(func=cmd_fmu_check)
+
+    pl = sub.add_parser("plugins", help="list the registered controllers, learners, reports, commands")
+    pl.set_defaults(func=cmd_plugins)
+    for add_command in plugins.commands():  # e.g. `identify`, from the control package
+        add_command(sub)
     return p
 
 

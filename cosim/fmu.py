@@ -95,6 +95,27 @@ def sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+INT32 = (-2**31, 2**31 - 1)
+
+
+def _typed(v: "VarInfo", value) -> tuple[str, object] | str:
+    """(setter kind, value) for a start value of variable v, or why it does not fit."""
+    if v.type in ("Integer", "Enumeration"):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                (isinstance(value, float) and not value.is_integer()):
+            return f"{v.type} variable needs a whole number"
+        if not INT32[0] <= value <= INT32[1]:
+            return f"out of the Integer range {INT32[0]}..{INT32[1]}"
+        return v.type, int(value)
+    if v.type == "Boolean":
+        return ("Boolean", value) if isinstance(value, bool) else "Boolean variable needs true or false"
+    if v.type == "String":
+        return ("String", value) if isinstance(value, str) else "String variable needs text"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{v.type} variable needs a number"
+    return "Real", float(value)
+
+
 @dataclass(frozen=True)
 class VarInfo:
     name: str
@@ -177,20 +198,23 @@ class FMUInstance:
         return v
 
     # -- set-up (fmpy's checked calls; not in the hot path) ----------------------
-    def set_start(self, values: dict[str, float]) -> None:
-        """Parameters and start values, before initialisation (Real or Integer)."""
+    def set_start(self, values: dict[str, float | int | bool | str]) -> None:
+        """Parameters and start values, before initialisation, checked against the
+        declared type: 2.7 is no Integer, true no Real, and nothing is rounded."""
         for name, value in values.items():
             v = self.var(name)
             seq = MessageLog.seq
             if v.causality not in ("parameter", "input") and v.variability == "constant":
                 raise FMUError(f"{self.name}: '{name}' is a constant and cannot be set")
+            checked = _typed(v, value)
+            if isinstance(checked, str):
+                raise FMUError(f"{self.name} ({self.path.name}): parameter '{name}' = {value!r}: "
+                               f"{checked}")
+            kind, value = checked
             try:
-                if v.type == "Integer":
-                    self.slave.setInteger([v.vr], [int(value)])
-                elif v.type == "Boolean":
-                    self.slave.setBoolean([v.vr], [bool(value)])
-                else:
-                    self.slave.setReal([v.vr], [float(value)])
+                {"Integer": self.slave.setInteger, "Enumeration": self.slave.setInteger,
+                 "Boolean": self.slave.setBoolean, "String": self.slave.setString,
+                 "Real": self.slave.setReal}[kind]([v.vr], [value])
             except Exception:
                 raise FMUError(f"{self.name}: cannot set '{name}' = {value}: {self.log.last(seq)}") from None
 

@@ -1,22 +1,28 @@
 """The co-simulation master: owns time, steps the FMUs, calls the controller, records.
 
-All values exchanged between FMUs, constant inputs and the controller live in one
-float64 "bus". Each FMU's outputs are read straight into its slice of the bus and its
-inputs are gathered from bus indices, so a step is a handful of ctypes calls and
-`np.take`s with preallocated arrays: no name lookups, no dicts, no allocations.
+The bus (cosim.bus) holds every exchanged value. Each FMU's outputs are read straight
+into its slice of the bus and its inputs are gathered from bus indices, so a step is a
+handful of ctypes calls and `np.take`s with preallocated arrays: no name lookups, no
+dicts, no allocations.
 """
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from .controller_api import Controller, ControllerContext, ControllerError
-from .fmu import FMUError, FMUInstance
+from .bus import layout
+from .fmu import FMUError, FMUInstance, FMUStepError
+from .interface import check_interface
+from .plugins import Controller, ControllerContext, ControllerError, as_controller
 from .recorder import Recorder
 from .scenario import Loaded, split_channel
+
+# heartbeat[1] while nothing of the plant or the controller is running
+HB_TIME, HB_WHAT, HB_STEPS, HB_PHASE = range(4)
+HB_CONTROLLER, HB_OTHER = -1.0, -2.0
 
 
 class Interrupted(RuntimeError):
@@ -31,147 +37,70 @@ class StopFlag:
         self.reason: str | None = None
 
 
-@dataclass
 class _Wiring:
-    unit: FMUInstance
-    out_names: list[str]
-    in_names: list[str]
-    in_index: np.ndarray  # bus index of each input's source
+    def __init__(self, unit: FMUInstance, in_index: np.ndarray):
+        self.unit, self.in_index = unit, in_index
 
 
 class Master:
     """Load and check the plant of a scenario; `run` it with an optional controller."""
 
-    def __init__(self, loaded: Loaded, controller: Controller | None = None):
+    def __init__(self, loaded: Loaded, controller: Controller | None = None,
+                 paths: dict[str, Path] | None = None):
         self.loaded = loaded
         self.sc = sc = loaded.scenario
-        self.controller = controller
+        self.controller = as_controller(controller, "the controller") if controller is not None else None
         self.units: list[FMUInstance] = []
+        if paths is None:
+            from .plant import fmu_paths  # builds built-in FMUs when needed
+
+            paths = fmu_paths(loaded)
         try:
             for name in sc.plant.fmus:
-                self.units.append(FMUInstance(loaded.fmu_path(name), name))
-            self._check_and_wire()
+                self.units.append(FMUInstance(paths[name], name))
+            self._wire()
         except BaseException:
             self.close()
             raise
 
-    # ---------------------------------------------------------------- checks
     def _unit(self, name: str) -> FMUInstance:
         for u in self.units:
             if u.name == name:
                 return u
         raise FMUError(f"no FMU named '{name}' in plant.fmus")
 
-    def _check_and_wire(self) -> None:
-        plant = self.sc.plant
-        by = {u.name: u for u in self.units}
-        for u in self.units:
-            for pname in plant.fmus[u.name].parameters:
-                u.require(pname, {"parameter", "input"}, type_=u.var(pname).type)
-        ctrl = self.controller
+    def _wire(self) -> None:
+        plant, ctrl = self.sc.plant, self.controller
         self.actuators = list(ctrl.actuators) if ctrl else []
         self.measurements = list(ctrl.measurements) if ctrl else []
-        driven: dict[str, str] = {}  # input channel -> what drives it
-        self.unchecked_units: list[str] = []  # connections where an end declares no unit
-        for a, av, b, bv in plant.links:
-            src = by[a].require(av, {"output"})
-            dst = by[b].require(bv, {"input"})
-            if not (src.unit and dst.unit):
-                self.unchecked_units.append(f"{a}.{av} -> {b}.{bv}")
-            elif src.unit != dst.unit:
-                raise FMUError(f"{b} ({by[b].path.name}): variable '{bv}' has unit '{dst.unit}', "
-                               f"but {a}.{av} delivers '{src.unit}'")
-            driven[f"{b}.{bv}"] = f"{a}.{av}"
-        for ch in plant.inputs:
-            f, v = split_channel(ch)
-            by[f].require(v, {"input"})
-            driven[ch] = "plant.inputs"
-        for ch in self.actuators:
-            f, v = split_channel(ch)
-            if f not in by:
-                raise FMUError(f"controller actuator {ch}: no FMU named '{f}'")
-            by[f].require(v, {"input"})
-            if ch in driven:
-                raise FMUError(f"controller actuator {ch} is already driven by {driven[ch]}")
-            driven[ch] = "controller"
-        # An input nothing drives keeps its start value: allowed, and reported in the summary.
-        self.undriven = [f"{u.name}.{v.name}" for u in self.units for v in u.variables.values()
-                         if v.causality == "input" and f"{u.name}.{v.name}" not in driven]
-        for ch in self.measurements:
-            f, v = split_channel(ch)
-            if f not in by:
-                raise FMUError(f"controller measurement {ch}: no FMU named '{f}'")
-            by[f].require(v, {"output"})
-        for ch in plant.noise:
-            f, v = split_channel(ch)
-            if f not in by:
-                raise FMUError(f"plant.noise: no FMU named '{f}'")
-            by[f].require(v, {"output"})
-        self.limits = {}
-        for key, lim in plant.limits.items():
-            f, v = split_channel(lim.channel)
-            if f not in by:
-                continue  # e.g. the default motor limits on a plant without a motor
-            if lim.channel not in self.actuators:
-                if by[f].var(v).causality == "input":
-                    continue  # an input no controller drives: nothing to enforce
-                by[f].require(v, {"output"})
-            self.limits[key] = lim
-        # ---- bus layout: unit outputs | constant inputs | actuators
-        record = plant.record
-        if record is None:
-            record = [f"{u.name}.{v.name}" for u in self.units for v in u.variables.values()
-                      if v.causality == "output" and v.type == "Real"] + self.actuators
-        for ch in record:
-            f, v = split_channel(ch)
-            if f not in by:
-                raise FMUError(f"plant.record: no FMU named '{f}'")
-            if ch not in self.actuators:
-                by[f].require(v, {"output"})
-        needed_out: dict[str, list[str]] = {u.name: [] for u in self.units}
-        for ch in [f"{a}.{av}" for a, av, _, _ in plant.links] + record + self.measurements + \
-                [lim.channel for lim in self.limits.values()]:
-            f, v = split_channel(ch)
-            if ch not in self.actuators and v not in needed_out[f]:
-                needed_out[f].append(v)
-        slots: list[str] = []
-        for u in self.units:
-            slots += [f"{u.name}.{v}" for v in needed_out[u.name]]
-        n_out = len(slots)
-        slots += list(plant.inputs) + self.actuators
-        self.slots = slots
-        self.index = {ch: i for i, ch in enumerate(slots)}
-        self.bus = np.zeros(len(slots))
+        by = {u.name: u for u in self.units}
+        iface = check_interface(by, self.sc, self.actuators, self.measurements,
+                                ctrl.measurement_units if ctrl else {})
+        self.undriven, self.unchecked_units = iface.undriven, iface.unchecked_units
+        self.limits, self.record = iface.limits, iface.record
+        bus = layout(list(by), iface.driven, list(plant.inputs), self.actuators, iface.needed)
+        self.layout, self.slots, self.index = bus, bus.slots, bus.index
+        self.bus = np.zeros(len(bus.slots))
         for ch, value in plant.inputs.items():
             self.bus[self.index[ch]] = value
         self.wiring: list[_Wiring] = []
-        offset = 0
-        for u in self.units:
-            outs = needed_out[u.name]
-            ins = [ch.partition(".")[2] for ch in driven if ch.partition(".")[0] == u.name]
-            src = []
-            for v in ins:
-                d = driven[f"{u.name}.{v}"]
-                src.append(self.index[f"{u.name}.{v}"] if d in ("plant.inputs", "controller")
-                           else self.index[d])
-            w = _Wiring(u, outs, ins, np.array(src, dtype=np.intp))
-            w.out_port = u.real_port(outs, self.bus[offset:offset + len(outs)])
-            w.in_port = u.real_port(ins)
-            offset += len(outs)
+        for s in bus.units:
+            u = by[s.name]
+            w = _Wiring(u, s.in_index)
+            w.out_port = u.real_port(s.outputs, self.bus[s.offset:s.offset + len(s.outputs)])
+            w.in_port = u.real_port(s.inputs)
             self.wiring.append(w)
-        assert offset == n_out
-        self.record = record
-        self.record_index = np.array([self.index[c] for c in record], dtype=np.intp)
-        self.meas_index = np.array([self.index[c] for c in self.measurements], dtype=np.intp)
-        self.act_index = np.array([self.index[c] for c in self.actuators], dtype=np.intp)
+        self.record_index = bus.indices(self.record)
+        self.meas_index = bus.indices(self.measurements)
+        self.act_index = bus.indices(self.actuators)
         self.noise_std = np.array([plant.noise.get(c, 0.0) for c in self.measurements])
-        act_lim = [self.limits.get(k) for k in self.limits if self.limits[k].channel in self.actuators]
         lo = np.full(len(self.actuators), -np.inf)
         hi = np.full(len(self.actuators), np.inf)
-        for lim in act_lim:
-            j = self.actuators.index(lim.channel)
-            lo[j] = -np.inf if lim.min is None else lim.min
-            hi[j] = np.inf if lim.max is None else lim.max
+        for lim in self.limits.values():
+            if lim.channel in self.actuators:
+                j = self.actuators.index(lim.channel)
+                lo[j] = -np.inf if lim.min is None else lim.min
+                hi[j] = np.inf if lim.max is None else lim.max
         self.act_lo, self.act_hi = lo, hi
 
     def unit_of(self, channel: str) -> str:
@@ -182,34 +111,31 @@ class Master:
     def units_of_record(self) -> list[tuple[str, str]]:
         return [(ch, self.unit_of(ch)) for ch in self.record]
 
-    # ---------------------------------------------------------------- run
-    def initialise(self) -> None:
-        for u in self.units:
-            u.set_start(self.sc.plant.fmus[u.name].parameters)
-            u.initialise(0.0)
-        # Outputs computable from start values first, so that an input fed by an FMU later
-        # in the order starts from that FMU's initial output rather than from zero...
-        for w in self.wiring:
-            w.out_port.get()
-        # ...then initial values flow along the connections in stepping order.
-        for w in self.wiring:
-            np.take(self.bus, w.in_index, out=w.in_port.values)
-            w.in_port.set()
-            w.out_port.get()
-        for u in self.units:
-            u.exit_initialisation()
-        for w in self.wiring:
-            w.out_port.get()
+    def non_finite(self) -> str | None:
+        """The first FMU output on the bus that is NaN or infinite, named, or None."""
+        bad = np.flatnonzero(~np.isfinite(self.bus[:self.layout.n_outputs]))
+        if not bad.size:
+            return None
+        ch = self.slots[int(bad[0])]
+        return f"FMU {split_channel(ch)[0]} output {ch} is {self.bus[bad[0]]}"
 
     def run(self, recorder: Recorder, progress: Callable[[float], None] | None = None,
-            rng: np.random.Generator | None = None, stop: StopFlag | None = None) -> dict:
-        """Simulate the scenario's duration; returns counters kept by the master."""
+            rng: np.random.Generator | None = None, stop: StopFlag | None = None,
+            heartbeat=None) -> dict:
+        """Simulate the scenario's duration; returns counters kept by the master.
+
+        `heartbeat` (4 writable floats, e.g. shared memory a supervisor watches) gets the
+        simulated time of the step in progress, what runs (the FMU's index in stepping
+        order, HB_CONTROLLER, HB_OTHER), the number of finished steps and the phase.
+        """
         sc = self.sc
         h = sc.plant.communication_step
         n_steps = int(round(sc.duration / h))
         ticks = int(round(sc.controller.period / h))
         every = sc.output.record_every
         rng = rng or np.random.default_rng(sc.seed)
+        hb = heartbeat if heartbeat is not None else [0.0] * 4
+        hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 0.0
         ctrl = self.controller
         trace_rows = max(1, int(round(sc.output.flush_every / (h * every))))
         traces = recorder.stream("traces", [("time", "s")] + self.units_of_record(), trace_rows)
@@ -229,8 +155,11 @@ class Master:
             u_cmd = np.zeros(n_a)
             log = np.zeros(n_l)
             has_noise = bool(np.any(self.noise_std > 0))
-            ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc, self.loaded.base_dir, sc.seed))
-        self.initialise()
+            hb[HB_WHAT] = HB_CONTROLLER
+            ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc.seed))
+            ctrl.open_results(recorder)  # tables must exist before the file goes SWMR
+            hb[HB_WHAT] = HB_OTHER
+        self._initialise(hb)
         recorder.start()
         bus, wiring = self.bus, self.wiring
         take = bus.take  # the bound method skips numpy's wrapper layer (~0.6 us a call)
@@ -244,57 +173,118 @@ class Master:
         perf = time.perf_counter_ns
         progress_every = max(1, int(round(1.0 / h)))
         stop = stop or StopFlag()
-        # A controller may end the run itself (a learning loop that has finished).
-        done = (lambda: getattr(ctrl, "finished", False)) if ctrl is not None else (lambda: False)
         poll = max(1, int(round(0.05 / h)))  # look at the stop flag every 50 ms simulated
-        for k in range(n_steps):
-            t = k * h
-            if k % poll == 0 and stop.reason is not None:
-                raise Interrupted(stop.reason)
-            if ctl_stream is not None and k % ticks == 0:
-                if done():
-                    break
-                take(meas_index, out=y)
-                if has_noise:
-                    rng.standard_normal(out=noise)
-                    y += noise * self.noise_std
-                t0 = perf()
-                try:
-                    ctrl.step(t, y, u_cmd, log)
-                except Exception as exc:
-                    raise ControllerError(f"controller raised at t={t:.6g} s: "
-                                          f"{type(exc).__name__}: {exc}") from exc
-                dt_us = (perf() - t0) / 1e3
-                crow = ctl_stream.row()
-                crow[0] = t
-                crow[1:1 + n_m] = y
-                crow[1 + n_m + n_a:1 + n_m + 2 * n_a] = u_cmd
-                if not np.all(np.isfinite(u_cmd)):
-                    raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
-                clipped = np.clip(u_cmd, self.act_lo, self.act_hi)
-                saturated += int(np.count_nonzero(clipped != u_cmd))
-                bus[self.act_index] = clipped
-                crow[1 + n_m:1 + n_m + n_a] = clipped
-                crow[1 + n_m + 2 * n_a:1 + n_m + 2 * n_a + n_l] = log
-                crow[-1] = dt_us
-                if ctl_stream.commit():
-                    ctl_stream.write()
-                    recorder.file.flush()
-            for w in wiring:
-                take(w.in_index, out=w.in_port.values)
-                w.in_port.set()
-                w.unit.do_step(t, h)
-                w.out_port.get()
-            if (k + 1) % every == 0:
-                row = traces.row()
-                row[0] = (k + 1) * h
-                take(rec_index, out=row[1:])
-                if traces.commit():
-                    traces.write()
-                    recorder.file.flush()
-            if progress is not None and (k + 1) % progress_every == 0:
-                progress((k + 1) * h)
+        hb[HB_PHASE] = 1.0
+        k = -1
+        try:
+            for k in range(n_steps):
+                t = k * h
+                hb[HB_TIME] = t
+                if k % poll == 0:
+                    if stop.reason is not None:
+                        raise Interrupted(stop.reason)
+                    bad = self.non_finite()
+                    if bad is not None:
+                        raise FMUStepError(f"{bad} by t={t:.6g} s")
+                if ctl_stream is not None and k % ticks == 0:
+                    if ctrl.finished:  # a controller may end the run (learning is done)
+                        break
+                    take(meas_index, out=y)
+                    if has_noise:
+                        rng.standard_normal(out=noise)
+                        y += noise * self.noise_std
+                    hb[HB_WHAT] = HB_CONTROLLER
+                    t0 = perf()
+                    try:
+                        returned = ctrl.step(t, y, u_cmd, log)
+                    except Exception as exc:
+                        raise ControllerError(f"controller raised at t={t:.6g} s: "
+                                              f"{type(exc).__name__}: {exc}") from exc
+                    dt_us = (perf() - t0) / 1e3
+                    if returned is not None:
+                        raise ControllerError(f"controller step returned {type(returned).__name__} "
+                                              f"at t={t:.6g} s: it must write its commands "
+                                              f"into u and return None")
+                    crow = ctl_stream.row()
+                    crow[0] = t
+                    crow[1:1 + n_m] = y
+                    crow[1 + n_m + n_a:1 + n_m + 2 * n_a] = u_cmd
+                    if not np.all(np.isfinite(u_cmd)):
+                        raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
+                    clipped = np.clip(u_cmd, self.act_lo, self.act_hi)
+                    saturated += int(np.count_nonzero(clipped != u_cmd))
+                    bus[self.act_index] = clipped
+                    crow[1 + n_m:1 + n_m + n_a] = clipped
+                    crow[1 + n_m + 2 * n_a:1 + n_m + 2 * n_a + n_l] = log
+                    crow[-1] = dt_us
+                    if ctl_stream.commit():
+                        hb[HB_WHAT] = HB_OTHER
+                        ctl_stream.write()
+                        recorder.file.flush()
+                for i, w in enumerate(wiring):
+                    hb[HB_WHAT] = i
+                    take(w.in_index, out=w.in_port.values)
+                    w.in_port.set()
+                    w.unit.do_step(t, h)
+                    w.out_port.get()
+                hb[HB_WHAT] = HB_OTHER
+                if (k + 1) % every == 0:
+                    row = traces.row()
+                    row[0] = (k + 1) * h
+                    take(rec_index, out=row[1:])
+                    if traces.commit():
+                        traces.write()
+                        recorder.file.flush()
+                hb[HB_STEPS] = k + 1
+                if progress is not None and (k + 1) % progress_every == 0:
+                    progress((k + 1) * h)
+        except FMUStepError as exc:
+            raise self._blame(exc, int(hb[HB_WHAT]), k * h) from None
+        hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 2.0
+        bad = self.non_finite()
+        if bad is not None:
+            raise FMUStepError(f"{bad} at the end of the run")
         return {"commands_clamped": saturated}
+
+    def _initialise(self, hb) -> None:
+        for i, u in enumerate(self.units):
+            hb[HB_WHAT] = i
+            u.set_start(self.sc.plant.fmus[u.name].parameters)
+            u.initialise(0.0)
+        # Outputs computable from start values first, so that an input fed by an FMU later
+        # in the order starts from that FMU's initial output rather than from zero...
+        for i, w in enumerate(self.wiring):
+            hb[HB_WHAT] = i
+            w.out_port.get()
+        # ...then initial values flow along the connections in stepping order.
+        for i, w in enumerate(self.wiring):
+            hb[HB_WHAT] = i
+            np.take(self.bus, w.in_index, out=w.in_port.values)
+            w.in_port.set()
+            w.out_port.get()
+        for i, u in enumerate(self.units):
+            hb[HB_WHAT] = i
+            u.exit_initialisation()
+        for i, w in enumerate(self.wiring):
+            hb[HB_WHAT] = i
+            w.out_port.get()
+        hb[HB_WHAT] = HB_OTHER
+
+    def initialise(self) -> None:
+        self._initialise([0.0] * 4)
+
+    def _blame(self, exc: FMUStepError, which: int, t: float) -> FMUStepError:
+        """An FMU that failed on a non-finite input is the victim: name the producer."""
+        if 0 <= which < len(self.wiring):
+            w = self.wiring[which]
+            vals = self.bus[w.in_index]
+            bad = np.flatnonzero(~np.isfinite(vals))
+            if bad.size:
+                src = self.slots[int(w.in_index[bad[0]])]
+                return FMUStepError(f"{src} is {vals[bad[0]]} at t={t:.6g} s (produced by "
+                                    f"{split_channel(src)[0]}, fed to {w.unit.name}); "
+                                    f"{w.unit.name} then failed: {exc}")
+        return exc
 
     def close(self) -> None:
         for u in self.units:

@@ -2,7 +2,8 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import find_peaks
+
+from .beats import per_beat, r_peaks
 
 
 def percentiles_us(samples: np.ndarray) -> dict:
@@ -21,28 +22,6 @@ def count_outside(x: np.ndarray, lo: float | None, hi: float | None) -> int:
     return int(np.count_nonzero(bad))
 
 
-def r_peaks(time: np.ndarray, ecg: np.ndarray, min_rr_s: float = 0.3) -> np.ndarray:
-    """Offline R-peak times of a recorded ECG (for per-beat tables, not for control)."""
-    if ecg.size < 3 or not np.isfinite(ecg).all() or np.ptp(ecg) == 0:
-        return np.empty(0)
-    dt = float(np.median(np.diff(time)))
-    peaks, _ = find_peaks(ecg, height=ecg.min() + 0.6 * np.ptp(ecg),
-                          distance=max(1, int(min_rr_s / dt)))
-    return time[peaks]
-
-
-def per_beat(time: np.ndarray, x: np.ndarray, beats: np.ndarray) -> dict[str, np.ndarray]:
-    """Mean and peak-to-peak of x between consecutive beat times."""
-    starts, means, amps = [], [], []
-    for a, b in zip(beats[:-1], beats[1:]):
-        m = (time >= a) & (time < b)
-        if m.any():
-            starts.append(a)
-            means.append(x[m].mean())
-            amps.append(np.ptp(x[m]))
-    return {"start_s": np.array(starts), "mean": np.array(means), "amp": np.array(amps)}
-
-
 def nrmse_pct(reference: np.ndarray, output: np.ndarray) -> float:
     """Root-mean-square tracking error normalised by the reference's range, in percent."""
     span = np.ptp(reference)
@@ -54,51 +33,53 @@ def mate(reference: np.ndarray, output: np.ndarray) -> float:
     return float(np.max(np.abs(reference - output)))
 
 
-def summarise(f, loaded, limits: dict, wall_time_s: float) -> dict:
-    """The summary.json blocks that every run has, from an open run file."""
+def summarise(f, roles: dict[str, str], limits: dict, references: dict[str, str],
+              wall_time_s: float) -> dict:
+    """The summary.json blocks that every run has, from an open run file; channels are
+    found through the roles (role -> channel) and the controller's references
+    (role -> log channel of its reference), never by name."""
     traces = f["traces"]
-    time = traces["time"][:]
+    n = min(traces[c].shape[0] for c in traces)  # a live file: channels a block apart
+    time = traces["time"][:n]
     sim = float(time[-1]) if time.size else 0.0
     out = {"sim_time_s": sim, "real_time_factor": sim / wall_time_s if wall_time_s > 0 else None}
     ctl = f["controller"]
     out["controller_timing_us"] = percentiles_us(ctl["time_us"][:] if "time_us" in ctl else np.empty(0))
     violations = {"position": None, "velocity": None, "current": None}
     for key, lim in limits.items():
-        if lim.channel in traces:
-            violations[key] = count_outside(traces[lim.channel][:], lim.min, lim.max)
-        else:
-            violations[key] = None  # not part of this plant
+        # None: not part of this plant (or not recorded)
+        violations[key] = (count_outside(traces[lim.channel][:n], lim.min, lim.max)
+                           if lim.channel in traces else None)
     out["constraint_violations"] = violations
     icp = {}
-    icp_ch = next((c for c in traces if c.endswith(".icp")), None)
-    ecg_ch = next((c for c in traces if c.endswith(".ecg")), None)
-    if icp_ch:
-        p = traces[icp_ch][:]
+    icp_ch, ecg_ch = roles.get("icp"), roles.get("ecg")
+    if icp_ch in traces:
+        p = traces[icp_ch][:n]
         icp = {"channel": icp_ch, "mean_mmHg": float(p.mean()), "min_mmHg": float(p.min()),
                "max_mmHg": float(p.max())}
-        if ecg_ch:
-            beats = r_peaks(time, traces[ecg_ch][:])
-            table = per_beat(time, p, beats)
+        if ecg_ch in traces:
+            table = per_beat(time, p, r_peaks(time, traces[ecg_ch][:n]))
             if table["amp"].size:
                 icp["beats"] = int(table["amp"].size)
                 icp["beat_mean_mmHg"] = float(table["mean"].mean())
                 icp["beat_amp_mmHg"] = float(table["amp"].mean())
     out["icp"] = icp
-    out["tracking"] = tracking_block(f)
+    out["tracking"] = tracking_block(f, roles, references)
     out["learning"] = {}
     return out
 
 
-def tracking_block(f) -> dict:
-    """NRMSE and MATE of the motor position against the controller's reference, at the
-    controller ticks over the whole run (the paper's definitions, true position)."""
+def tracking_block(f, roles: dict[str, str], references: dict[str, str]) -> dict:
+    """NRMSE and MATE of a role's channel (position first) against the controller's
+    reference for it, at the controller ticks over the whole run (the paper's
+    definitions, true position)."""
     ctl, tr = f["controller"], f["traces"]
-    if "reference_mm" not in ctl or "time" not in ctl:
+    order = sorted(references, key=lambda r: r != "position")
+    role = next((r for r in order if references[r] in ctl and roles.get(r) in tr), None)
+    if role is None or "time" not in ctl:
         return {}
-    act = next((c for c in tr if c.endswith(".position")), None)
-    if act is None:
-        return {}
-    t_ctl, r = ctl["time"][:], ctl["reference_mm"][:]
+    act = roles[role]
+    t_ctl, r = ctl["time"][:], ctl[references[role]][:]
     t_tr, y = tr["time"][:], tr[act][:]
     n = min(len(t_ctl), len(r))
     idx = np.searchsorted(t_tr, t_ctl[:n] - 1e-9)
@@ -110,12 +91,12 @@ def tracking_block(f) -> dict:
             "channel": act}
 
 
-def beat_table(f) -> dict[str, np.ndarray] | None:
-    """Per-beat ICP table of a run file, from its recorded ECG and ICP."""
+def beat_table(f, roles: dict[str, str]) -> dict[str, np.ndarray] | None:
+    """Per-beat ICP table of a run file, from its recorded ECG and ICP roles."""
     traces = f["traces"]
-    icp_ch = next((c for c in traces if c.endswith(".icp")), None)
-    ecg_ch = next((c for c in traces if c.endswith(".ecg")), None)
-    if not (icp_ch and ecg_ch):
+    icp_ch, ecg_ch = roles.get("icp"), roles.get("ecg")
+    if icp_ch not in traces or ecg_ch not in traces:
         return None
-    time = traces["time"][:]
-    return per_beat(time, traces[icp_ch][:], r_peaks(time, traces[ecg_ch][:]))
+    n = min(traces[c].shape[0] for c in ("time", icp_ch, ecg_ch))
+    time = traces["time"][:n]
+    return per_beat(time, traces[icp_ch][:n], r_peaks(time, traces[ecg_ch][:n]))

@@ -25,6 +25,7 @@ from pydantic import BaseModel
 CONTROLLERS = "icpwb.controllers"
 LEARNERS = "icpwb.learners"
 COMMANDS = "icpwb.commands"  # callables add_command(subparsers) adding `icpwb` subcommands
+REPORTS = "icpwb.reports"  # callables (open run file, out folder) -> list of files written
 
 # Meanings a layer may ask for. A scenario binds any of them (and others of its own) to
 # channels in its `roles` block; nothing is ever guessed from a channel's name.
@@ -267,7 +268,7 @@ class LearnerPlugin:
 
 # ------------------------------------------------------------------------ registries
 _cache: dict[str, dict[str, metadata.EntryPoint]] = {}
-_extra: dict[str, dict[str, Any]] = {CONTROLLERS: {}, LEARNERS: {}, COMMANDS: {}}
+_extra: dict[str, dict[str, Any]] = {CONTROLLERS: {}, LEARNERS: {}, COMMANDS: {}, REPORTS: {}}
 
 
 def available(group: str) -> list[str]:
@@ -289,6 +290,13 @@ def refresh() -> None:
 def commands() -> list[Callable]:
     """The `add_command(subparsers)` callables of group `icpwb.commands`, by name."""
     return [ep.load() for _, ep in sorted(_entry_points(COMMANDS).items())]
+
+
+def reports() -> list[tuple[str, Callable]]:
+    """(name, figure function) of group `icpwb.reports`, by name."""
+    found = {name: ep.load for name, ep in _entry_points(REPORTS).items()}
+    found |= {name: (lambda fn=fn: fn) for name, fn in _extra[REPORTS].items()}
+    return [(name, load()) for name, load in sorted(found.items())]
 
 
 def register(group: str, name: str, plugin: Any) -> None:

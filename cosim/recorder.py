@@ -2,58 +2,152 @@
 
 Layout of one run file:
     /                  attributes: scenario (YAML), seed, versions, fmu_sha256, git_revision,
-                       started, finished, status (complete | failed | interrupted), error
+                       started (fixed when the file is created)
+    /status            S16, one element: 'running', then complete | failed | interrupted
+    /run_end           S4096, one element: JSON {status, finished, error, wall_time_s, ...},
+                       empty until the run ends
     /traces/<channel>  float64, chunked, resizable, attribute 'unit'; '/traces/time' [s]
     /controller/<ch>   the same at the controller period (measurements, actuators, timing)
-    /beats, /learning  groups that the tracking and learning layers fill
-    /status            a one-element string dataset: 'running' until the file is finalised
+    /beats, /learning  tables that the runner and the controllers declare (`Recorder.table`)
 
 The file is written in SWMR mode, so it can be read while the run goes on and after a
-SIGKILL (open it with ``h5py.File(path, "r", swmr=True)``, as `open_run` does). Each
-channel is its own dataset and blocks are appended channel by channel, so a reader of a
-live or killed file may find channels one block apart: use their common length. Root
-attributes cannot change in SWMR mode: the final status goes into /status at once and
-into the attributes when the file is closed and reopened at the end.
+SIGKILL (open it with `open_run`). Root attributes cannot change in SWMR mode, and the
+file is never reopened (a reader's lock would refuse it): everything a run learns late
+goes into datasets created before `start()`. `run_info(f)` merges them for readers.
+Each channel is its own dataset and blocks are appended channel by channel, so a reader
+of a live or killed file may find channels one block apart: use their common length.
 """
 from __future__ import annotations
 
 import datetime as _dt
+import errno
 import gc
 import json
+import math
 import os
 import resource
 import shutil
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import h5py
 import numpy as np
 
+RUN_END_BYTES = 4096  # room for the /run_end JSON; a longer error is cut to fit
+
 
 def now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
+# ------------------------------------------------------------------------------ reading
+class RunFileError(ValueError):
+    """Not a readable run file: truncated, not HDF5, or not written by the workbench."""
+
+
+def _superblock(path) -> tuple[int, int, int] | None:
+    """(bytes the HDF5 superblock says the file has, bytes it has, its consistency
+    flags), or None without an HDF5 signature. Reads a few bytes, so it never hangs."""
+    with open(path, "rb") as fh:
+        size = os.fstat(fh.fileno()).st_size
+        at = 0
+        while at + 8 <= size:  # HDF5 looks for its signature at 0, 512, 1024, 2048, ...
+            fh.seek(at)
+            if fh.read(8) == b"\x89HDF\r\n\x1a\n":
+                head = fh.read(48)
+                break
+            at = 512 if at == 0 else 2 * at
+        else:
+            return None
+    if len(head) < 48:  # cut inside the superblock
+        return at + 56, size, 0
+    if head[0] >= 2:  # superblock version 2, 3: offsets from byte 4
+        width, flags, first = head[1], head[3], 4
+    else:  # versions 0, 1
+        width, flags, first = head[5], head[12], 16 + 4 * (head[0] == 1)
+    base, _, eof = (int.from_bytes(head[first + i * width:first + (i + 1) * width], "little")
+                    for i in range(3))
+    return base + eof, size, flags
+
+
+def check_bytes(path) -> None:
+    """Raise RunFileError if `path` is not HDF5 or shorter than its superblock says; an
+    empty file raises OSError (a run file is empty only while it is being created)."""
+    if os.path.getsize(path) == 0:
+        raise OSError(f"{path}: empty file (a run file being created, or none)")
+    for _ in range(10):
+        sb = _superblock(path)
+        if sb is None:
+            raise RunFileError(f"{path}: not a workbench run file (not HDF5)")
+        need, size, flags = sb
+        if size >= need or not flags & 4:  # complete, or no SWMR writer to finish it
+            break
+        time.sleep(0.05)  # a live writer may write the superblock before the data
+    if size < need:
+        raise RunFileError(f"{path}: truncated run file ({size} of {need} bytes)")
+
+
 def open_run(path: Path | str) -> h5py.File:
-    """Open a run file for reading, whether finished, still running, or killed."""
+    """Open a run file for reading, whether finished, still running, or killed.
+
+    A truncated or foreign file raises RunFileError at once. OSError means HDF5 cannot
+    open it: corrupt, or a run file being created (try again shortly)."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such run file")
     try:
-        return h5py.File(path, "r")
-    except OSError:
-        return h5py.File(path, "r", swmr=True)
+        f = h5py.File(path, "r")  # HDF5 checks truncation itself in this mode...
+    except OSError as exc:
+        if exc.errno in (errno.EAGAIN, errno.EACCES):  # locked by a writer, or no permission
+            raise
+        check_bytes(path)  # ...but not in SWMR mode, where a truncated file hangs reads
+        try:
+            f = h5py.File(path, "r", swmr=True)
+        except OSError as exc2:  # corrupt, or a writer entering SWMR mode this instant
+            raise OSError(f"{path}: cannot open ({_reason(exc2)})") from None
+    missing = [what for what, there in (("/traces/time", "traces/time" in f), ("/status", "status" in f),
+                                        ("attribute 'started'", "started" in f.attrs)) if not there]
+    if missing:
+        f.close()
+        raise RunFileError(f"{path}: not a workbench run file (no {', '.join(missing)})")
+    return f
+
+
+def _text(value):
+    return value.decode(errors="replace") if isinstance(value, bytes) else value
+
+
+def run_info(f: h5py.File) -> dict:
+    """What a run file says about its run: the root attributes, /status and /run_end
+    (finished, error, wall_time_s, ...) merged. 'running' also means killed."""
+    info = {k: _text(v) for k, v in f.attrs.items()}
+    for name in ("status", "run_end"):
+        if f.swmr_mode and f.mode == "r" and name in f:  # a SWMR reader sees new values
+            f[name].refresh()
+    if "status" in f:
+        info["status"] = _text(f["status"][0])
+    if "run_end" in f and f["run_end"][0]:
+        try:
+            info |= json.loads(f["run_end"][0])
+        except ValueError:  # cut by a kill while it was written
+            info["run_end"] = _text(f["run_end"][0])
+    return info
 
 
 def run_status(path: Path | str) -> str:
-    """'complete', 'failed', 'interrupted', 'running' (or killed), or 'missing'."""
+    """'complete', 'failed', 'interrupted', 'running' (or killed), 'missing' or 'unreadable'."""
     path = Path(path)
     if not path.exists():
         return "missing"
     try:
         with open_run(path) as f:
-            return f["status"][0].decode() if isinstance(f["status"][0], bytes) else str(f["status"][0])
+            return str(run_info(f).get("status", "unreadable"))
     except Exception:
         return "unreadable"
 
 
+# ------------------------------------------------------------------------------ writing
 class OutputError(OSError):
     """The run file cannot be written (disk full, file too large, I/O error).
 
@@ -69,15 +163,16 @@ class OutputError(OSError):
         return self.args[0]
 
 
-def _output_error(exc: Exception, path) -> OutputError:
+def _reason(exc: Exception) -> str:
     text = str(exc)
     for marker in ("error message = '", "errno = "):
         if marker in text:
-            reason = text.split(marker, 1)[1].split("'", 1)[0].split(",", 1)[0]
-            break
-    else:
-        reason = text.splitlines()[0] if text else type(exc).__name__
-    return OutputError(f"output: cannot write {path} ({reason})", clean=False)
+            return text.split(marker, 1)[1].split("'", 1)[0].split(",", 1)[0]
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def _output_error(exc: Exception, path) -> OutputError:
+    return OutputError(f"output: cannot write {path} ({_reason(exc)})", clean=False)
 
 
 MARGIN_BYTES = 256 * 1024  # kept free for metadata, the final status and summary.json
@@ -95,6 +190,34 @@ def room_left(path: Path) -> float:
     return float(free)
 
 
+def _growing(group: h5py.Group, name: str, row_shape: tuple = (), unit: str = "",
+             rows: int | None = None) -> h5py.Dataset:
+    """An empty float64 dataset that grows along axis 0."""
+    per_chunk = rows or max(1, 8192 // (8 * math.prod(row_shape)))
+    ds = group.create_dataset(name, shape=(0, *row_shape), maxshape=(None, *row_shape),
+                              dtype="f8", chunks=(per_chunk, *row_shape))
+    ds.attrs["unit"] = unit
+    return ds
+
+
+def _append(recorder: "Recorder | None", datasets: list, columns: list) -> None:
+    """Append columns[j] (rows along axis 0) to datasets[j], flushing each: a SWMR
+    reader, or the file left by a SIGKILL, then has every row."""
+    if recorder is not None:
+        recorder.ensure_room(sum(c.nbytes for c in columns))
+    ds = None
+    try:
+        for ds, col in zip(datasets, columns):
+            n = ds.shape[0]
+            ds.resize(n + len(col), axis=0)
+            ds[n:] = col
+            ds.flush()
+    except (OSError, RuntimeError) as exc:  # h5py reports a failed write as either
+        if recorder is not None:
+            recorder.broken = True
+        raise _output_error(exc, ds.file.filename if ds else "run file") from None
+
+
 class Stream:
     """A set of float64 channels sharing one time base, buffered and appended in blocks."""
 
@@ -104,12 +227,8 @@ class Stream:
         self.names = [c for c, _ in channels]
         self.block = np.empty((block_rows, len(channels)))
         self.rows = 0
-        self.datasets = []
-        for name, unit in channels:
-            ds = group.create_dataset(name, shape=(0,), maxshape=(None,), dtype="f8",
-                                      chunks=(max(256, min(block_rows, 1 << 14)),))
-            ds.attrs["unit"] = unit
-            self.datasets.append(ds)
+        rows = max(256, min(block_rows, 1 << 14))
+        self.datasets = [_growing(group, name, unit=unit, rows=rows) for name, unit in channels]
 
     def row(self) -> np.ndarray:
         """The next row to fill in place; call `commit` once it is filled."""
@@ -121,49 +240,159 @@ class Stream:
         return self.rows == len(self.block)
 
     def write(self) -> None:
-        if not self.rows:
-            return
-        data = self.block[: self.rows]
-        if self.recorder is not None:
-            self.recorder.ensure_room(data.nbytes)
+        if self.rows:
+            data = self.block[: self.rows]
+            _append(self.recorder, self.datasets, [data[:, j] for j in range(data.shape[1])])
+            self.rows = 0
+
+
+class Table:
+    """Float64 columns of one table; `append(row)` and `extend(rows)` write at once."""
+
+    def __init__(self, recorder: "Recorder", group: h5py.Group, columns: Sequence[tuple[str, str]]):
+        self.recorder, self.names = recorder, [c for c, _ in columns]
+        self.datasets = [_growing(group, name, unit=unit, rows=256) for name, unit in columns]
+
+    def append(self, row: Sequence[float]) -> None:
+        self.extend([row])
+
+    def extend(self, rows) -> None:
+        """Append a 2-D block, one row per table row, one column per table column."""
+        data = np.asarray(rows, dtype="f8").reshape(-1, len(self.names))
+        if len(data):
+            _append(self.recorder.writable(), self.datasets, list(data.T))
+
+    def __len__(self) -> int:
+        return self.datasets[0].shape[0] if self.datasets else 0
+
+
+class Scalars:
+    """Named float values, NaN until `set(name, value)` writes one (flushed at once)."""
+
+    def __init__(self, recorder: "Recorder", group: h5py.Group, names: Sequence[tuple[str, str]]):
+        self.recorder, self.datasets = recorder, {}
+        for name, unit in names:
+            ds = self.datasets[name] = group.create_dataset(name, data=np.full(1, np.nan))
+            ds.attrs["unit"] = unit
+
+    def set(self, name: str, value: float) -> None:
+        self.recorder.writable()
+        if name not in self.datasets:
+            raise KeyError(f"no scalar '{name}' (declared: {', '.join(self.datasets)})")
         try:
-            for j, ds in enumerate(self.datasets):
-                n = ds.shape[0]
-                ds.resize((n + self.rows,))
-                ds[n:] = data[:, j]
-                ds.flush()
-        except (OSError, RuntimeError) as exc:  # h5py reports a failed write as either
-            raise _output_error(exc, ds.file.filename) from None
-        self.rows = 0
+            self.datasets[name][0] = float(value)
+            self.datasets[name].flush()
+        except (OSError, RuntimeError) as exc:
+            self.recorder.broken = True
+            raise _output_error(exc, self.recorder.path) from None
+
+
+class Array:
+    """A growing float64 array of rows of one shape; `append` adds one row or a stack."""
+
+    def __init__(self, recorder: "Recorder", ds: h5py.Dataset):
+        self.recorder, self.datasets, self.row_shape = recorder, [ds], ds.shape[1:]
+
+    def append(self, rows: np.ndarray) -> None:
+        data = np.asarray(rows, dtype="f8")
+        data = data[None] if data.shape == self.row_shape else data.reshape(-1, *self.row_shape)
+        if len(data):
+            _append(self.recorder.writable(), self.datasets, [data])
+
+
+def _create(path: Path) -> h5py.File:
+    """A new HDF5 file at `path`. A reader's lock must not stop it: an old file that a
+    reader holds is unlinked (the reader keeps its copy), and a reader opening the new
+    file at the instant it is created is waited for."""
+    try:
+        path.unlink(missing_ok=True)
+    except OSError:
+        pass
+    for attempt in range(40):
+        try:
+            return h5py.File(path, "w", libver="latest")
+        except BlockingIOError:
+            if attempt == 39:
+                raise
+            time.sleep(0.05)
 
 
 class Recorder:
-    """One run file. Create it, add streams, then `start()` (enters SWMR), write, `close`."""
+    """One run file. Create it, add streams and results, `start()` (enters SWMR), write,
+    `close`. It is also the `cosim.plugins.ResultSink` that controllers write into."""
 
     def __init__(self, path: Path, attrs: dict):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.partial_error: str | None = None
         self.broken = False  # HDF5 failed a write: the file must not be written again
-        self.file = h5py.File(self.path, "w", libver="latest")
+        self.started = False
+        self.file = _create(self.path)
         for key, value in attrs.items():
             self.file.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
-        self.file.attrs["status"] = "running"
         self.file.attrs["started"] = now()
         self.status = self.file.create_dataset("status", data=np.array([b"running"], dtype="S16"))
+        self.run_end = self.file.create_dataset("run_end", data=np.array([b""], dtype=f"S{RUN_END_BYTES}"))
         for group in ("traces", "controller", "beats", "learning"):
             self.file.require_group(group)
         self.streams: dict[str, Stream] = {}
+        self.results: list = []  # the tables, scalars and arrays declared
 
     def stream(self, group: str, channels: Sequence[tuple[str, str]], block_rows: int) -> Stream:
         s = Stream(self.file[group], channels, block_rows, self)
         self.streams[group] = s
         return s
 
+    # ResultSink: declared before start(), written while the run goes on
+    def _group(self, path: str) -> h5py.Group:
+        if self.file is None or self.started:
+            raise RuntimeError(f"run file result '{path}' declared after the run "
+                               f"{'ended' if self.file is None else 'started'}: declare results "
+                               "before Recorder.start (in open_results)")
+        path = path.strip("/")
+        return self.file.require_group(path) if path else self.file
+
+    def table(self, path: str, columns: list[tuple[str, str]], attrs: dict | None = None) -> Table:
+        """A table of float columns (name, unit): one resizable dataset per column under
+        the group `path`; `attrs` go on the group (they cannot change once started)."""
+        group = self._group(path)
+        for key, value in (attrs or {}).items():
+            group.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
+        return self._result(Table(self, group, columns))
+
+    def scalars(self, path: str, names: list[tuple[str, str]]) -> Scalars:
+        """Named float values (name, unit) under the group `path`, NaN until set."""
+        return self._result(Scalars(self, self._group(path), names))
+
+    def array(self, path: str, row_shape: tuple, unit: str) -> Array:
+        """A dataset `path` of shape (0, *row_shape) that grows along axis 0."""
+        parent, _, name = path.strip("/").rpartition("/")
+        group = self._group(parent)
+        return self._result(Array(self, _growing(group, name, tuple(row_shape), unit)))
+
+    def _result(self, result):
+        self.results.append(result)
+        return result
+
+    def writable(self) -> "Recorder":
+        """This recorder, if its file can still be written (OutputError otherwise)."""
+        if self.file is None or self.broken:
+            raise OutputError(f"output: {self.path} is closed" if self.file is None else
+                              f"output: {self.path} cannot be written any more ({self.partial_error})")
+        return self
+
     def start(self) -> None:
         """Enter SWMR mode: from here on readers may open the file while it grows."""
-        self.file.swmr_mode = True
+        for attempt in range(40):
+            try:
+                self.file.swmr_mode = True
+                break
+            except RuntimeError as exc:  # HDF5 relocks the file: a reader may hold it a moment
+                if "lock" not in str(exc) or attempt == 39:
+                    raise
+                time.sleep(0.05)
         self.file.flush()
+        self.started = True
 
     def ensure_room(self, nbytes: int) -> None:
         """Refuse a block that would leave less than the margin: HDF5 does not survive a
@@ -179,58 +408,68 @@ class Recorder:
         try:
             self.file.flush()
         except (OSError, RuntimeError) as exc:
+            self.broken = True
             raise _output_error(exc, self.path) from None
 
-    def close(self, status: str, error: str | None = None, extra_attrs: dict | None = None) -> None:
-        """Write what is buffered, mark the status, and finalise the attributes."""
-        broken = False
+    def sync(self) -> bool:
+        """Write every buffered row. True if the file can still be read and written
+        (results, the final status); otherwise `partial_error` says why."""
+        if self.file is None or self.broken:
+            return False
         try:
             self.flush()
-        except OutputError as exc:  # the disk is full: keep what is already on disk
-            self.partial_error, broken = str(exc), not exc.clean
+        except OutputError as exc:  # a full disk keeps what is already on disk
+            self.partial_error, self.broken = str(exc), self.broken or not exc.clean
         except Exception as exc:
-            self.partial_error, broken = f"{type(exc).__name__}: {exc}", True
-        if not broken:
+            self.partial_error, self.broken = f"{type(exc).__name__}: {exc}", True
+        return not self.broken
+
+    def close(self, status: str, error: str | None = None, extra_attrs: dict | None = None) -> None:
+        """Write what is buffered, then /run_end and /status, and close. The file is never
+        reopened, so readers holding it do not matter."""
+        if self.file is None:
+            return
+        if self.sync():
             try:
+                self.run_end[0] = run_end_bytes(status, error, extra_attrs)
+                self.run_end.flush()
                 self.status[0] = status.encode()
+                self.status.flush()
                 self.file.flush()
             except Exception as exc:
-                self.partial_error, broken = self.partial_error or f"{type(exc).__name__}: {exc}", True
+                self.partial_error, self.broken = self.partial_error or f"{type(exc).__name__}: {exc}", True
         # Drop every handle before closing: after a failed write HDF5 cannot flush them,
         # and handles left to the garbage collector would be released into a broken file.
-        for st in self.streams.values():
-            st.datasets = []
-        self.streams = {}
-        self.status = None
+        for obj in [*self.streams.values(), *self.results]:
+            obj.datasets = type(obj.datasets)()
+        self.streams, self.status, self.run_end = {}, None, None
         try:
             self.file.close()
         except Exception:
             pass
         self.file = None
         gc.collect()
-        self.broken = broken
-        if broken:
-            return  # HDF5 cannot write this file any more; summary.json carries the status
-        try:
-            with h5py.File(self.path, "r+") as f:
-                f.attrs["status"] = status
-                f.attrs["finished"] = now()
-                if error:
-                    f.attrs["error"] = error
-                for key, value in (extra_attrs or {}).items():
-                    f.attrs[key] = value if not isinstance(value, (dict, list)) else json.dumps(value)
-        except Exception as exc:
-            self.partial_error = self.partial_error or f"{type(exc).__name__}: {exc}"
 
 
-def write_beats(path: Path, table: dict[str, np.ndarray]) -> None:
-    """Store a per-beat table under /beats of a finished run file."""
-    with h5py.File(path, "r+") as f:
-        g = f.require_group("beats")
-        for name, values in table.items():
-            if name in g:
-                del g[name]
-            g.create_dataset(name, data=np.asarray(values, dtype="f8"))
+def run_end_bytes(status: str, error: str | None, extra: dict | None = None) -> bytes:
+    """The /run_end JSON, at most RUN_END_BYTES long: a long error is cut to fit."""
+    end = {"status": status, "finished": now(), "error": error, **(extra or {})}
+    data, cut = _json(end), len(error or "")
+    while len(data) > RUN_END_BYTES and cut > 0:
+        cut = cut * 3 // 4
+        end["error"] = error[:cut] + " [...]"
+        data = _json(end)
+    if len(data) > RUN_END_BYTES:  # the extras alone are too long
+        data = _json({k: end[k] for k in ("status", "finished", "error")} | {"run_end_cut": True})
+    return data[:RUN_END_BYTES]
+
+
+def _json(value: dict) -> bytes:
+    return json.dumps(value, ensure_ascii=False, default=_jsonable).encode()
+
+
+def _jsonable(value):
+    return value.tolist() if hasattr(value, "tolist") else str(value)
 
 
 def write_json_atomic(path: Path, data: dict) -> None:

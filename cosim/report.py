@@ -2,13 +2,33 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
 
+from . import plugins
 from .figures import pyplot, save_figure
 from .metrics import beat_table
 from .recorder import open_run
+
+
+def _json_attr(f, name: str) -> dict:
+    value = f.attrs.get(name)
+    try:
+        return json.loads(value) if value is not None else {}
+    except (TypeError, ValueError):
+        return {}
+
+
+def roles_of(f) -> dict[str, str]:
+    """role -> channel, as the run recorded it."""
+    return _json_attr(f, "roles")
+
+
+def references_of(f) -> dict[str, str]:
+    """role -> the controller's log channel of its reference, as the run recorded it."""
+    return _json_attr(f, "references")
 
 
 def traces_figure(f, out: Path) -> list[Path]:
@@ -30,7 +50,7 @@ def traces_figure(f, out: Path) -> list[Path]:
 
 
 def beats_tables(f, out: Path) -> list[Path]:
-    table = beat_table(f)
+    table = beat_table(f, roles_of(f))
     if table is None or not table["amp"].size:
         return []
     csv = out / "beats.csv"
@@ -69,32 +89,36 @@ def summary_table(run: Path, out: Path) -> list[Path]:
     return [md]
 
 
-def _controller(f, name: str) -> np.ndarray | None:
+def _controller(f, name: str | None) -> np.ndarray | None:
     ctl = f["controller"]
-    return ctl[name][:] if name in ctl else None
+    return ctl[name][:] if name is not None and name in ctl else None
 
 
 def tracking_figure(runs: list[tuple[str, object]], out: Path) -> list[Path]:
     """The paper's Fig. 4: position (top) and current (bottom) of each controller
-    against the reference, one column per run."""
+    against the reference, one column per run (channels found through the run's roles)."""
     plt = pyplot()
-    cols = [(label, f) for label, f in runs if _controller(f, "reference_mm") is not None]
+    cols = [(label, f) for label, f in runs
+            if _controller(f, references_of(f).get("position")) is not None]
     if not cols:
         return []
     fig, axes = plt.subplots(2, len(cols), sharex=True, sharey="row", figsize=(4.2 * len(cols), 5),
                              squeeze=False)
     for j, (label, f) in enumerate(cols):
+        roles = roles_of(f)
         t = _controller(f, "time")
-        r = _controller(f, "reference_mm")
-        pos = f["traces"]["Motor.position"][:] if "Motor.position" in f["traces"] else None
-        cur = next((_controller(f, k) for k in f["controller"] if k.startswith("command.")), None)
+        r = _controller(f, references_of(f)["position"])
+        pos_ch = roles.get("position")
+        pos = f["traces"][pos_ch][:] if pos_ch in f["traces"] else None
+        cur = _controller(f, f"command.{roles['current']}") if "current" in roles else None
         ax = axes[0, j]
         ax.plot(t, r, color="0.5", lw=1.2, label="reference")
         if pos is not None:
-            ax.plot(f["traces"]["time"][:], pos, lw=0.9, label="position")
+            ax.plot(f["traces"]["time"][:len(pos)], pos, lw=0.9, label="position")
         ax.set_title(label, fontsize=9)
         ax.grid(alpha=0.3)
-        axes[1, j].plot(t, cur, lw=0.8, color="C3")
+        if cur is not None:
+            axes[1, j].plot(t[:len(cur)], cur, lw=0.8, color="C3")
         axes[1, j].grid(alpha=0.3)
         axes[1, j].set_xlabel("time [s]")
     axes[0, 0].set_ylabel("motor position [mm]")
@@ -126,13 +150,20 @@ def tracking_table(runs: list[tuple[str, Path]], out: Path) -> list[Path]:
     return [md, csv]
 
 
-def _learning_figures(f, out: Path) -> list[Path]:
-    from learning.report import learning_figures  # the learning layer's Figs. 5-7, Table III
+def _plugin_figures(f, out: Path) -> list[Path]:
+    """Figures that plug-ins add (entry-point group icpwb.reports); each returns [] for a
+    run it has nothing to say about."""
+    made: list[Path] = []
+    for name, fig in plugins.reports():
+        try:
+            made += fig(f, out)
+        except Exception as exc:  # a broken report plug-in must not take the others along
+            print(f"icpwb: warning: report '{name}' failed: {type(exc).__name__}: {exc}"
+                  .splitlines()[0], file=sys.stderr)
+    return made
 
-    return learning_figures(f, out)
 
-
-FIGURES = [traces_figure, _learning_figures]  # per-run figures
+FIGURES = [traces_figure, _plugin_figures]  # per-run figures
 COMPARISONS = [tracking_figure]  # figures over several runs
 
 

@@ -6,6 +6,9 @@ the fault stays readable.
 """
 from __future__ import annotations
 
+import importlib
+import inspect
+import math
 import platform
 import signal
 import subprocess
@@ -15,14 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from .controller_api import ControllerError, finish, load_python_controller
 from .fmu import FMUError
-from .master import Interrupted, Master, StopFlag
+from .master import HB_OTHER, HB_PHASE, HB_WHAT, Interrupted, Master, StopFlag
 from .metrics import beat_table, summarise
-from .recorder import OutputError, Recorder, open_run, write_beats, write_json_atomic
+from .plant import fmu_paths
+from .plugins import Controller, ControllerError, ControllerIO, PluginError, as_controller
+from .recorder import OutputError, Recorder, write_json_atomic
 from .scenario import Loaded, ScenarioError, parse_scenario
 
-PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic")
+PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic",
+            "scikit-optimize", "daqp", "osqp")
 
 
 class RunFailed(RuntimeError):
@@ -64,29 +69,73 @@ def with_seed(loaded: Loaded, seed: int | None) -> Loaded:
     return parse_scenario(raw, loaded.source, loaded.base_dir)
 
 
-def make_controller(loaded: Loaded):
-    """The controller a scenario asks for (None for type 'none')."""
-    spec = loaded.scenario.controller
+def load_python_controller(spec: str, options: dict) -> Controller:
+    """Instantiate 'module:Class' (controller type python) with controller.options."""
+    module_name, _, cls_name = spec.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module_name), cls_name)
+    except Exception as exc:  # ImportError, AttributeError, or the module itself raising
+        raise ControllerError(f"controller.class: cannot import '{spec}' "
+                              f"({type(exc).__name__}: {exc})".splitlines()[0]) from None
+    try:
+        inspect.signature(cls).bind(**options)
+    except TypeError as exc:
+        raise ControllerError(f"controller.options do not fit {spec}: {exc}") from None
+    except ValueError:
+        pass  # no signature to check (a builtin): let the call decide
+    try:
+        ctrl = cls(**options)
+    except Exception as exc:
+        raise ControllerError(f"controller {spec} raised in __init__: "
+                              f"{type(exc).__name__}: {exc}".splitlines()[0]) from None
+    return as_controller(ctrl, f"controller {spec}")
+
+
+def make_controller(loaded: Loaded, say=None) -> Controller | None:
+    """The controller a scenario asks for (None for type 'none'): a python class, or a
+    registered plug-in with a learner attached when the scenario has a learning section."""
+    spec, sec = loaded.scenario.controller, loaded.sections
     if spec.type == "none":
         return None
     if spec.type == "python":
         return load_python_controller(spec.class_, spec.options)
-    from control.tracking import from_scenario  # the tracking layer: pid, mpc, offset-free mpc
-
+    ctx = loaded.context(say)
     try:
-        tracking = from_scenario(loaded)
-    except (TypeError, ValueError, OSError) as exc:
+        ctrl = sec.controller.build(sec.options, sec.reference,
+                                    ControllerIO(spec.measurements, spec.actuator), ctx)
+        if sec.learner is not None:
+            ctrl = sec.learner.attach(ctrl, sec.learning, ctx)
+    except (TypeError, ValueError, OSError, PluginError) as exc:
         raise ScenarioError(f"{loaded.source}: controller: {exc}".splitlines()[0]) from None
-    sc = loaded.scenario
-    if sc.learning is None:
-        return tracking
-    if spec.type != "offset_free_mpc":
-        raise ScenarioError(f"{loaded.source}: learning: needs controller.type offset_free_mpc")
-    from learning.loop import LearningController  # the learning layer on top
+    return as_controller(ctrl, f"controller '{spec.type}'")
 
-    icp = next((c for c in sc.plant.record or [] if c.endswith(".icp")), "Phantom.icp")
-    return LearningController(tracking, sc.learning, sc.seed, icp_channel=icp,
-                              final_periods=sc.learning.final_periods, energy=sc.learning.energy)
+
+def strict_json(data, path: str = "", found: list | None = None):
+    """`data` with every non-finite float replaced by None (JSON has no NaN); the paths
+    of the replaced values are appended to `found`."""
+    if isinstance(data, dict):
+        return {k: strict_json(v, f"{path}.{k}" if path else str(k), found) for k, v in data.items()}
+    if isinstance(data, (list, tuple)):
+        return [strict_json(v, f"{path}[{i}]", found) for i, v in enumerate(data)]
+    if isinstance(data, (float, np.floating)):
+        if not math.isfinite(data):
+            if found is not None:
+                found.append(path)
+            return None
+        return float(data)
+    if isinstance(data, np.integer):
+        return int(data)
+    return data
+
+
+def write_summary(path: Path, summary: dict) -> dict:
+    """summary.json as strict JSON; non-finite values become null and are listed."""
+    found: list[str] = []
+    clean = strict_json(summary, found=found)
+    if found:
+        clean["non_finite_values"] = found
+    write_json_atomic(path, clean)
+    return clean
 
 
 class _Signals:
@@ -117,45 +166,64 @@ class _Signals:
 
 
 def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
-                 controller=None) -> dict:
-    """Run one (already expanded) scenario; returns its summary, raises RunFailed."""
+                 controller=None, heartbeat=None, say=None) -> dict:
+    """Run one (already expanded) scenario; returns its summary, raises RunFailed.
+
+    `heartbeat`: 4 shared floats for a supervisor (see Master.run); `say`: where the
+    controller's progress lines go (None: nowhere).
+    """
     sc = loaded.scenario
     out_dir = (Path(out_dir) if out_dir is not None else loaded.base_dir / sc.output.dir).resolve()
     run_dir = out_dir / sc.name
     run_dir.mkdir(parents=True, exist_ok=True)
     h5_path, summary_path = run_dir / "run.h5", run_dir / "summary.json"
     summary_path.unlink(missing_ok=True)
+    hb = heartbeat if heartbeat is not None else [0.0] * 4
+    hb[HB_WHAT] = HB_OTHER
     wall0 = time.perf_counter()
     status, error, recorder, master, counters = "failed", None, None, None, {}
+    results: dict = {}
+    beats = None
     try:
         with _Signals() as signals:
             try:
-                controller = controller if controller is not None else make_controller(loaded)
-                master = Master(loaded, controller)
+                controller = controller if controller is not None else make_controller(loaded, say)
+                master = Master(loaded, controller, fmu_paths(loaded))
+                controller = master.controller
                 recorder = Recorder(h5_path, {
                     "scenario": loaded.text, "scenario_source": loaded.source,
-                    "scenario_name": sc.name, "seed": sc.seed, "versions": versions(),
+                    "scenario_name": sc.name, "scenario_sha256": loaded.digest(), "seed": sc.seed,
+                    "versions": versions(),
                     "fmu_sha256": {u.name: u.sha256 for u in master.units},
                     "fmu_paths": {u.name: str(u.path) for u in master.units},
                     "git_revision": git_revision(), "undriven_inputs": master.undriven,
                     "unit_unchecked_connections": master.unchecked_units,
+                    "roles": dict(sc.roles),
+                    "references": dict(controller.references) if controller else {},
+                    "limits": {k: [lim.channel, lim.min, lim.max] for k, lim in sc.limits.items()},
+                    "controller_type": sc.controller.type,
                 })
+                beats = recorder.table("beats", [("start_s", "s"), ("mean", "mmHg"), ("amp", "mmHg")])
                 counters = master.run(recorder, progress, np.random.default_rng(sc.seed),
-                                      signals.flag)
+                                      signals.flag, hb)
                 status = "complete"
             except (KeyboardInterrupt, Interrupted) as exc:
                 status, error = "interrupted", str(exc) or "interrupted by Ctrl-C"
-            except (FMUError, ControllerError, ScenarioError) as exc:
+            except (FMUError, ControllerError, ScenarioError, PluginError) as exc:
                 status, error = "failed", str(exc).splitlines()[0]
             except OutputError as exc:
                 status, error = "failed", str(exc)
             except OSError as exc:
                 status, error = "failed", f"output: {exc.strerror or exc} ({h5_path})"
+            except SystemExit as exc:  # a controller calling sys.exit must not end us quietly
+                status, error = "failed", f"the controller called sys.exit({exc.code})"
             except Exception as exc:  # a bug or an unforeseen fault: still a clean record
                 status, error = "failed", f"{type(exc).__name__}: {exc}".splitlines()[0]
             finally:
+                hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 2.0
                 if recorder is not None:
-                    recorder.close(status, error, {"wall_time_s": time.perf_counter() - wall0})
+                    results = _finish(recorder, status, error, loaded, controller, beats,
+                                      time.perf_counter() - wall0)
                     if recorder.partial_error and status == "complete":
                         status, error = "failed", recorder.partial_error
                 if master is not None:
@@ -164,31 +232,54 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
         status, error = "interrupted", str(exc) or "interrupted by Ctrl-C"
     wall = time.perf_counter() - wall0
     summary = {"scenario": sc.name, "status": status, "error": error, "seed": sc.seed,
+               "scenario_sha256": loaded.digest(),
                "run_file": str(h5_path) if recorder is not None else None,
                "wall_time_s": wall}
     if master is not None and master.unchecked_units:
         summary["warnings"] = [f"units not checked (an end declares none): {c}"
                                for c in master.unchecked_units]
-    if recorder is not None:
-        try:
-            with open_run(h5_path) as f:
-                summary |= summarise(f, loaded, dict(sc.plant.limits), wall)
-                beats = beat_table(f)
-            # A file HDF5 failed to write is only read from here on (see Recorder.close).
-            if beats is not None and not recorder.broken:
-                write_beats(h5_path, beats)
-            if hasattr(controller, "write_results") and not recorder.broken:
-                controller.write_results(h5_path)
-        except Exception as exc:  # the file may be truncated by the fault itself
-            summary["summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    summary |= results
+    if "real_time_factor" in summary and summary.get("sim_time_s"):
+        summary["real_time_factor"] = summary["sim_time_s"] / wall if wall > 0 else None
     summary["constraint_violations"] = summary.get("constraint_violations", {}) | {
         "commands_clamped": counters.get("commands_clamped", 0)}
     if controller is not None:
-        summary["controller"] = finish(controller)
-        blocks = getattr(controller, "summary_blocks", None)
-        for name, block in (blocks() if callable(blocks) else {}).items():
-            summary[name] = (summary.get(name) or {}) | block
-    write_json_atomic(summary_path, summary)
+        summary |= _controller_blocks(controller, summary)
+    summary = write_summary(summary_path, summary)
     if status != "complete":
         raise RunFailed(f"{sc.name}: {status}: {error}", status, summary)
     return summary
+
+
+def _finish(recorder: Recorder, status: str, error, loaded: Loaded, controller, beats,
+            wall: float) -> dict:
+    """Summarise from the open file, append /beats, then close it: the file is never
+    reopened, so readers holding it cannot make a finished run fail."""
+    sc = loaded.scenario
+    results: dict = {}
+    try:
+        recorder.flush()
+        if not recorder.broken:
+            f = recorder.file
+            refs = dict(controller.references) if controller is not None else {}
+            results = summarise(f, dict(sc.roles), sc.limits, refs, wall)
+            table = beat_table(f, dict(sc.roles))
+            if beats is not None and table is not None and table["amp"].size:
+                beats.extend(np.column_stack([table["start_s"], table["mean"], table["amp"]]))
+    except Exception as exc:  # the file may be damaged by the fault itself
+        results["summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    recorder.close(status, error, {"wall_time_s": wall})
+    return results
+
+
+def _controller_blocks(controller: Controller, summary: dict) -> dict:
+    """The controller's own summary blocks; a controller raising here leaves the run as it
+    is, with the error in the summary."""
+    out: dict = {}
+    try:
+        out["controller"] = controller.summary()
+        for name, block in controller.summary_blocks().items():
+            out[name] = (summary.get(name) or {}) | block
+    except Exception as exc:
+        out["controller_summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    return out

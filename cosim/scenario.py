@@ -6,20 +6,24 @@ path of the offending field, e.g. ``tracking.yaml: plant.fmus.Phantom.path: ...`
 from __future__ import annotations
 
 import copy
+import hashlib
 import itertools
-import os
+import json
+import math
 import re
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any
 
 import yaml
-from pydantic import (BaseModel, ConfigDict, Field, ValidationError, field_validator,
-                      model_validator)
+from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, StrictBool,
+                      StrictInt, StrictStr, ValidationError, field_validator, model_validator)
 
-from control.reference import PulseShape
+from . import plugins
+from .plugins import LimitView, PluginError, Roles, RunContext
 
 BUILTIN = "builtin:"
-_CHANNEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*\.[A-Za-z_][A-Za-z0-9_.\[\]]*$")
+_IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
+_CHANNEL = re.compile(rf"^{_IDENT}\.[A-Za-z_][A-Za-z0-9_.\[\]]*$")
 _CONNECTION = re.compile(r"^\s*(\S+)\s*->\s*(\S+)\s*$")
 
 
@@ -29,6 +33,23 @@ class ScenarioError(ValueError):
 
 class Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _no_bool(v: Any) -> Any:
+    if isinstance(v, bool):
+        raise ValueError("a number is expected, not a boolean")
+    return v
+
+
+def _finite(v: float) -> float:
+    if not math.isfinite(v):
+        raise ValueError(f"must be finite, got {v}")
+    return v
+
+
+Number = Annotated[float, BeforeValidator(_no_bool)]  # true is not 1
+Finite = Annotated[float, BeforeValidator(_no_bool), AfterValidator(_finite)]
+Count = Annotated[int, BeforeValidator(_no_bool)]
 
 
 def _channel(value: str) -> str:
@@ -44,18 +65,19 @@ def split_channel(channel: str) -> tuple[str, str]:
 
 class FMUSpec(Strict):
     path: str = Field(description="FMU file, relative to the scenario file, or builtin:<Model>")
-    parameters: dict[str, float | int | bool] = Field(default_factory=dict)
+    # Strict types: the FMU's declared type decides later (2.7 is no Integer, true no Real).
+    parameters: dict[str, StrictBool | StrictInt | Finite | StrictStr] = Field(default_factory=dict)
 
 
 class Limit(Strict):
-    channel: str
-    min: float | None = None
-    max: float | None = None
+    channel: str | None = Field(None, description="default: the role of the limit's name")
+    min: Finite | None = None
+    max: Finite | None = None
 
     @field_validator("channel")
     @classmethod
-    def _check_channel(cls, v: str) -> str:
-        return _channel(v)
+    def _check_channel(cls, v: str | None) -> str | None:
+        return v if v is None else _channel(v)
 
     @model_validator(mode="after")
     def _ordered(self):
@@ -64,27 +86,33 @@ class Limit(Strict):
         return self
 
 
+# Default limits attach to roles and apply only where the scenario binds the role
+# (`limits: {position: null}` removes one): the paper's box constraints and a safe ICP.
 DEFAULT_LIMITS = {
-    "position": Limit(channel="Motor.position", min=0.0, max=2.6),
-    "velocity": Limit(channel="Motor.velocity", min=-100.0, max=100.0),
-    "current": Limit(channel="Motor.current", min=-10.0, max=10.0),
-    "icp": Limit(channel="Phantom.icp", min=0.0, max=40.0),
+    "position": Limit(min=0.0, max=2.6),
+    "velocity": Limit(min=-100.0, max=100.0),
+    "current": Limit(min=-10.0, max=10.0),
+    "icp": Limit(min=0.0, max=40.0),
 }
 
 
 class PlantSpec(Strict):
     fmus: dict[str, FMUSpec] = Field(min_length=1, description="stepped in this order")
     connections: list[str] = Field(default_factory=list)
-    communication_step: float = Field(0.001, gt=0.0, le=0.1)
-    inputs: dict[str, float] = Field(default_factory=dict, description="constant inputs")
-    noise: dict[str, float] = Field(default_factory=dict, description="measurement noise std")
-    limits: dict[str, Limit] = Field(default_factory=lambda: dict(DEFAULT_LIMITS))
+    communication_step: Number = Field(0.001, gt=0.0, le=0.1)
+    inputs: dict[str, Finite] = Field(default_factory=dict, description="constant inputs")
+    noise: dict[str, Finite] = Field(default_factory=dict, description="measurement noise std")
+    limits: dict[str, Limit | None] = Field(default_factory=dict,
+                                            description="added to / overriding the role defaults")
     record: list[str] | None = None
 
-    @field_validator("limits")
+    @field_validator("fmus")
     @classmethod
-    def _merge_limits(cls, v: dict[str, Limit]) -> dict[str, Limit]:
-        return {**DEFAULT_LIMITS, **v}  # a scenario overrides or adds; the defaults stay
+    def _fmu_names(cls, v: dict) -> dict:
+        for name in v:
+            if not re.fullmatch(_IDENT, name):
+                raise ValueError(f"FMU name '{name}' must be an identifier (letters, digits, _)")
+        return v
 
     @field_validator("connections")
     @classmethod
@@ -147,12 +175,11 @@ class PlantSpec(Strict):
 
 
 class ControllerSpec(Strict):
-    type: Literal["none", "python", "pid", "mpc", "offset_free_mpc"] = "none"
-    period: float = Field(0.01, gt=0.0, le=1.0)
+    type: str = Field("none", description="none, python, or a name in the icpwb.controllers registry")
+    period: Number = Field(0.01, gt=0.0, le=1.0)
     class_: str | None = Field(None, alias="class", description="module:Class for type python")
-    actuator: str = "Motor.current"
-    measurements: list[str] = Field(default_factory=lambda: ["Motor.position", "Phantom.ecg"])
-    model: str | None = Field(None, description="identified model file (MPC), relative")
+    actuator: str | None = Field(None, description="default: the plug-in's choice (a role)")
+    measurements: list[str] | None = Field(None, description="default: the plug-in's choice")
     options: dict[str, Any] = Field(default_factory=dict)
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
@@ -160,12 +187,12 @@ class ControllerSpec(Strict):
     @field_validator("actuator")
     @classmethod
     def _act(cls, v):
-        return _channel(v)
+        return v if v is None else _channel(v)
 
     @field_validator("measurements")
     @classmethod
     def _meas(cls, v):
-        for k in v:
+        for k in v or []:
             _channel(k)
         return v
 
@@ -178,61 +205,41 @@ class ControllerSpec(Strict):
         return self
 
 
-class ReferenceSpec(Strict):
-    baseline_mm: float = Field(0.63, ge=0.0)
-    delay_s: float = Field(0.06, ge=0.0, le=1.0)
-    rise_s: float = Field(0.06, gt=0.0, le=1.0)
-    up_s: float = Field(0.04, ge=0.0, le=1.0)
-    fall_s: float = Field(0.06, gt=0.0, le=1.0)
-    magnitude_mm: float = Field(1.0, ge=0.0)
-    neg_magnitude_mm: float = Field(0.0, ge=0.0)
-    down_s: float = Field(0.05, ge=0.0, le=1.0)
-
-    def shape(self) -> PulseShape:
-        return PulseShape(**self.model_dump())
-
-
-class LearningSpec(Strict):
-    iterations: int = Field(20, ge=1, le=200)
-    random_points: int = Field(5, ge=1)
-    beta: float = Field(2.0, gt=0.0)
-    cost_lambda: float = Field(1.0, ge=0.0)
-    delay_s: tuple[float, float] = (0.0, 0.2)
-    magnitude_mm: tuple[float, float] = (0.2, 1.25)
-    periods: int = Field(5, ge=1)
-    epsilon_mm: float = Field(0.01, gt=0.0)
-    max_settle_periods: int = Field(30, ge=1)
-    baseline_periods: int = Field(5, ge=1)
-    final_periods: int = Field(10, ge=1)
-    energy: Literal["mean", "sum"] = Field("mean", description="E of the cost: sum or mean of p_i^2")
-
-    @model_validator(mode="after")
-    def _bounds(self):
-        for name in ("delay_s", "magnitude_mm"):
-            lo, hi = getattr(self, name)
-            if not lo < hi:
-                raise ValueError(f"{name}: lower bound {lo} must be below upper bound {hi}")
-        if self.random_points > self.iterations:
-            raise ValueError("random_points must not exceed iterations")
-        return self
-
-
 class OutputSpec(Strict):
     dir: str = "runs"
-    flush_every: float = Field(1.0, gt=0.0, le=1.0, description="simulated seconds")
-    record_every: int = Field(1, ge=1, description="record every n-th communication step")
+    flush_every: Number = Field(1.0, gt=0.0, le=1.0, description="simulated seconds")
+    record_every: Count = Field(1, ge=1, description="record every n-th communication step")
+
+
+def _run_name(v: str) -> str:
+    if v.strip(".") == "":
+        raise ValueError(f"name '{v}' is not a usable folder name")
+    return v
 
 
 class Scenario(Strict):
-    name: str = Field(pattern=r"^[A-Za-z0-9_.=-]{1,80}$")
-    duration: float = Field(gt=0.0, le=86400.0)
-    seed: int = Field(0, ge=0, lt=2**63)
+    name: Annotated[str, AfterValidator(_run_name)] = Field(pattern=r"^[A-Za-z0-9_.=-]{1,80}$")
+    duration: Number = Field(gt=0.0, le=86400.0)
+    seed: Count = Field(0, ge=0, lt=2**63)
+    roles: dict[str, str] = Field(default_factory=dict, description="meaning -> <fmu>.<variable>")
     plant: PlantSpec
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
-    reference: ReferenceSpec | None = None
-    learning: LearningSpec | None = None
+    reference: dict[str, Any] | None = Field(None, description="the controller plug-in's section")
+    learning: dict[str, Any] | None = Field(None, description="the learner plug-in's section")
     output: OutputSpec = Field(default_factory=OutputSpec)
-    sweep: dict[str, list[Any]] = Field(default_factory=dict)
+    sweep: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(default_factory=dict)
+
+    @field_validator("roles")
+    @classmethod
+    def _roles(cls, v: dict[str, str]) -> dict[str, str]:
+        for role, ch in v.items():
+            if not re.fullmatch(_IDENT, role):
+                raise ValueError(f"role '{role}' must be an identifier")
+            try:
+                _channel(ch)
+            except ValueError as exc:
+                raise ValueError(f"{role}: {exc}") from None
+        return v
 
     @model_validator(mode="after")
     def _consistent(self):
@@ -243,29 +250,37 @@ class Scenario(Strict):
                              f"multiple of plant.communication_step {h} s")
         if self.duration < h:
             raise ValueError(f"duration {self.duration} s is shorter than one communication step")
-        if self.controller.type not in ("none", "python"):  # python ones declare their own
-            act_fmu = split_channel(self.controller.actuator)[0]
-            if act_fmu not in self.plant.fmus:
-                raise ValueError(f"controller.actuator: no FMU named '{act_fmu}'")
-            for m in self.controller.measurements:
-                if split_channel(m)[0] not in self.plant.fmus:
-                    raise ValueError(f"controller.measurements: no FMU named '{split_channel(m)[0]}'")
-        lim = self.plant.limits.get("position")
-        if self.reference is not None and lim is not None:
-            r = self.reference
-            if lim.max is not None and r.baseline_mm + r.magnitude_mm > lim.max:
-                raise ValueError(f"reference.magnitude_mm: baseline {r.baseline_mm} + magnitude "
-                                 f"{r.magnitude_mm} = {r.baseline_mm + r.magnitude_mm:.4g} mm breaks "
-                                 f"the position limit {lim.max} mm")
-            if lim.min is not None and r.baseline_mm - r.neg_magnitude_mm < lim.min:
-                raise ValueError(f"reference.neg_magnitude_mm: baseline {r.baseline_mm} - "
-                                 f"{r.neg_magnitude_mm} is below the position limit {lim.min} mm")
-        if self.learning is not None and lim is not None and lim.max is not None:
-            base = self.reference.baseline_mm if self.reference else 0.63
-            if base + self.learning.magnitude_mm[1] > lim.max:
-                raise ValueError(f"learning.magnitude_mm: upper bound {self.learning.magnitude_mm[1]} "
-                                 f"mm breaks the position limit {lim.max} mm")
+        fmus = self.plant.fmus
+        for role, ch in self.roles.items():
+            if split_channel(ch)[0] not in fmus:
+                raise ValueError(f"roles.{role}: no FMU named '{split_channel(ch)[0]}'")
+        named = ([("controller.actuator", self.controller.actuator)] +
+                 [("controller.measurements", m) for m in self.controller.measurements or []])
+        for where, ch in named:
+            if ch is not None and split_channel(ch)[0] not in fmus:
+                raise ValueError(f"{where}: no FMU named '{split_channel(ch)[0]}'")
+        for name, lim in self.plant.limits.items():
+            if lim is None:
+                continue
+            ch = lim.channel or self.roles.get(name)
+            if ch is None:
+                raise ValueError(f"plant.limits.{name}: no channel, and no role '{name}' to "
+                                 f"take it from")
+            if split_channel(ch)[0] not in fmus:
+                raise ValueError(f"plant.limits.{name}: no FMU named '{split_channel(ch)[0]}'")
         return self
+
+    @property
+    def limits(self) -> dict[str, LimitView]:
+        """Role defaults where the role is bound, overridden or removed by plant.limits."""
+        out: dict[str, LimitView] = {}
+        merged: dict[str, Limit | None] = {r: lim for r, lim in DEFAULT_LIMITS.items()
+                                           if r in self.roles}
+        merged |= self.plant.limits
+        for name, lim in merged.items():
+            if lim is not None:
+                out[name] = LimitView(lim.channel or self.roles[name], lim.min, lim.max)
+        return out
 
 
 # ------------------------------------------------------------------------------------
@@ -278,36 +293,135 @@ def _loc(loc: tuple) -> str:
     return ".".join(_one_line(str(p)) for p in loc)
 
 
-def _explain(err: ValidationError, source: str) -> ScenarioError:
+def _explain(err: ValidationError, source: str, prefix: tuple = ()) -> ScenarioError:
     errs = err.errors()
     first = errs[0]
     msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "extra_forbidden":
         msg = "unknown key"
     more = f" (and {len(errs) - 1} more)" if len(errs) > 1 else ""
-    where = f"{_loc(first['loc'])}: " if first["loc"] else ""
+    loc = prefix + tuple(first["loc"])
+    where = f"{_loc(loc)}: " if loc else ""
     return ScenarioError(f"{source}: {where}{_one_line(msg)}{more}")
 
 
+class Sections:
+    """The plug-ins a scenario names and their sections, validated by the plug-ins' models."""
+
+    def __init__(self, controller=None, options=None, reference=None, learner=None,
+                 learning=None):
+        self.controller, self.options, self.reference = controller, options, reference
+        self.learner, self.learning = learner, learning
+
+
+def _section(model, data: dict, prefix: tuple, source: str):
+    if model is None:
+        if data:
+            raise ScenarioError(f"{source}: {_loc(prefix)}: this plug-in takes no options")
+        return None
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise _explain(exc, source, prefix) from None
+    except Exception as exc:  # a plug-in's validator that raised something else
+        raise ScenarioError(f"{source}: {_loc(prefix)}: the plug-in's validation raised "
+                            f"{type(exc).__name__}: {_one_line(str(exc))}") from None
+
+
+def _plugin(group: str, name: Any, where: str, source: str):
+    if not isinstance(name, str):
+        raise ScenarioError(f"{source}: {where}: a plug-in name is expected, got {name!r}")
+    try:
+        return plugins.load(group, name)
+    except PluginError as exc:
+        raise ScenarioError(f"{source}: {where}: {_one_line(str(exc))}") from None
+
+
+def _checked(check, source: str, *args) -> None:
+    """A plug-in's cross-check; its ValueError names the field (e.g. reference.magnitude_mm)."""
+    try:
+        check(*args)
+    except (ValueError, PluginError) as exc:
+        raise ScenarioError(f"{source}: {_one_line(str(exc).splitlines()[0])}") from None
+    except Exception as exc:  # an untrusted plug-in's bug is still a one-line refusal
+        raise ScenarioError(f"{source}: the plug-in's check raised {type(exc).__name__}: "
+                            f"{_one_line(str(exc).splitlines()[0] if str(exc) else '')}") from None
+
+
+def _validate_plugins(sc: Scenario, ctx: RunContext, source: str) -> Sections:
+    kind = sc.controller.type
+    out = Sections()
+    if kind in ("none", "python"):
+        if sc.reference is not None:
+            raise ScenarioError(f"{source}: reference: a '{kind}' controller takes no reference "
+                                f"section")
+    else:
+        plugin = _plugin(plugins.CONTROLLERS, kind, "controller.type", source)
+        out.controller = plugin
+        out.options = _section(plugin.options_model, sc.controller.options,
+                               ("controller", "options"), source)
+        if plugin.reference_model is None and sc.reference is not None:
+            raise ScenarioError(f"{source}: reference: the '{kind}' controller takes no "
+                                f"reference section")
+        out.reference = _section(plugin.reference_model, sc.reference or {}, ("reference",),
+                                 source) if plugin.reference_model is not None else None
+        _checked(plugin.check, source, out.options, out.reference, ctx)
+    if sc.learning is not None:
+        if out.controller is None or not getattr(out.controller, "supports_learning", False):
+            raise ScenarioError(f"{source}: learning: the '{kind}' controller cannot be driven "
+                                f"by a learner (use one that supports learning, e.g. "
+                                f"offset_free_mpc)")
+        section = dict(sc.learning)
+        name = section.pop("learner", "gp_ucb")
+        out.learner = _plugin(plugins.LEARNERS, name, "learning.learner", source)
+        out.learning = _section(out.learner.options_model, section, ("learning",), source)
+        _checked(out.learner.check, source, out.learning, ctx)
+    return out
+
+
 def parse_scenario(data: Any, source: str = "scenario", base_dir: Path | None = None) -> "Loaded":
-    """Validate one scenario mapping (sweeps not yet expanded)."""
+    """Validate one scenario mapping, plug-in sections included (sweeps not yet expanded)."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: the scenario must be a mapping of keys, got {type(data).__name__}")
     try:
         scenario = Scenario.model_validate(data)
     except ValidationError as exc:
         raise _explain(exc, source) from None
-    return Loaded(scenario, data, source, base_dir or Path.cwd())
+    loaded = Loaded(scenario, data, source, base_dir or Path.cwd())
+    loaded.sections = _validate_plugins(scenario, loaded.context(), source)
+    return loaded
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML keeps the last of duplicated keys silently; a scenario must not."""
+
+
+def _mapping(loader: yaml.SafeLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            hash(key)
+        except TypeError:
+            continue  # let the constructor report it
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"duplicated key '{key}'", key_node.start_mark)
+        seen.add(key)
+    return yaml.SafeLoader.construct_mapping(loader, node, deep)
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
 
 
 def load_scenario_text(text: str, source: str = "scenario", base_dir: Path | None = None) -> "Loaded":
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 (a SafeLoader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"{source}:{mark.line + 1}" if mark else source
         problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ScenarioError(f"{where}: YAML syntax error: {problem}") from None
+        raise ScenarioError(f"{where}: YAML syntax error: {_one_line(problem)}") from None
     return parse_scenario(data, source, base_dir)
 
 
@@ -323,25 +437,35 @@ def load_scenario(path: Path | str) -> "Loaded":
 
 
 class Loaded:
-    """A validated scenario with its raw data (for sweeps) and where it came from."""
+    """A validated scenario with its raw data (for sweeps), its plug-in sections and where
+    it came from."""
 
     def __init__(self, scenario: Scenario, raw: dict, source: str, base_dir: Path):
         self.scenario = scenario
         self.raw = raw
         self.source = source
         self.base_dir = base_dir
+        self.sections = Sections()
 
     @property
     def text(self) -> str:
         return yaml.safe_dump(self.raw, sort_keys=False)
 
-    def fmu_path(self, name: str) -> Path:
-        """Resolve plant.fmus.<name>.path: builtin:<Model> or relative to the scenario file."""
-        spec = self.scenario.plant.fmus[name].path
-        if spec.startswith(BUILTIN):
-            return builtin_fmu(spec[len(BUILTIN):])
-        p = Path(spec).expanduser()
-        return p if p.is_absolute() else (self.base_dir / p)
+    @property
+    def roles(self) -> Roles:
+        return Roles(dict(self.scenario.roles))
+
+    def context(self, say=None) -> RunContext:
+        """What plug-ins are told about this run (`say`: where progress lines go)."""
+        sc = self.scenario
+        return RunContext(period=sc.controller.period, seed=sc.seed, base_dir=self.base_dir,
+                          roles=self.roles, limits=sc.limits, source=self.source,
+                          say=say or (lambda text: None))
+
+    def digest(self) -> str:
+        """sha256 of the resolved scenario (canonical JSON of its raw mapping)."""
+        text = json.dumps(self.raw, sort_keys=True, separators=(",", ":"), default=str)
+        return hashlib.sha256(text.encode()).hexdigest()
 
     def expand(self) -> list[tuple[str, "Loaded"]]:
         """One (run name, scenario) per point of the sweep grid; no sweep: itself."""
@@ -349,7 +473,7 @@ class Loaded:
         if not sweep:
             return [(self.scenario.name, self)]
         keys = list(sweep)
-        runs = []
+        runs, seen = [], {}
         for values in itertools.product(*(sweep[k] for k in keys)):
             raw = copy.deepcopy(self.raw)
             raw.pop("sweep")
@@ -357,11 +481,23 @@ class Loaded:
             for key, value in zip(keys, values):
                 _assign(raw, key, value, self.source)
                 label.append(f"{key.rsplit('.', 1)[-1]}={_slug(value)}")
-            name = f"{self.scenario.name}-" + "-".join(label)
-            raw["name"] = name[:80]
+            raw["name"] = _sweep_name(self.scenario.name, label)
+            if raw["name"] in seen:
+                raise ScenarioError(f"{self.source}: sweep: points ({seen[raw['name']]}) and "
+                                    f"({', '.join(label)}) get the same run name '{raw['name']}'")
+            seen[raw["name"]] = ", ".join(label)
             runs.append((raw["name"], parse_scenario(raw, f"{self.source} (sweep {', '.join(label)})",
                                                      self.base_dir)))
         return runs
+
+
+def _sweep_name(base: str, label: list[str]) -> str:
+    """`base-key=value-...`, kept within 80 characters by a hash of the full label."""
+    name = f"{base}-" + "-".join(label)
+    if len(name) <= 80:
+        return name
+    tag = hashlib.sha1(name.encode()).hexdigest()[:10]
+    return f"{name[:69]}-{tag}"
 
 
 def _slug(value: Any) -> str:
@@ -372,27 +508,24 @@ def _slug(value: Any) -> str:
 
 def _assign(raw: dict, dotted: str, value: Any, source: str) -> None:
     """Set raw[a][b][c] = value for dotted 'a.b.c'; missing mappings are created and the
-    result is validated like any scenario, so a wrong path is reported by its name."""
+    result is validated like any scenario, so a wrong path is reported by its name. After
+    `parameters`, the rest of the path is one parameter name (it may contain dots)."""
     node = raw
     parts = dotted.split(".")
     for i, part in enumerate(parts):
         if not isinstance(node, dict):
             raise ScenarioError(f"{source}: sweep.{dotted}: '{'.'.join(parts[:i])}' is not a mapping")
+        if part == "parameters" and i < len(parts) - 1:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                break
+            node[".".join(parts[i + 1:])] = value
+            return
         if i == len(parts) - 1:
             node[part] = value
-        else:
-            node = node.setdefault(part, {})
-
-
-def builtin_fmu(model: str) -> Path:
-    """A catalogued model's FMU, built (or reused) in $ICPWB_FMU_DIR or ./fmus."""
-    from models_fmu.build import CATALOG, build_all
-
-    if model not in {s.name for s in CATALOG}:
-        raise ScenarioError(f"builtin:{model}: no such built-in model; known: "
-                            f"{', '.join(s.name for s in CATALOG)}")
-    out = Path(os.environ.get("ICPWB_FMU_DIR", "fmus"))
-    return build_all(out, models=[model], log=lambda m: None)[model]
+            return
+        node = node.setdefault(part, {})
+    raise ScenarioError(f"{source}: sweep.{dotted}: '{'.'.join(parts[:i + 1])}' is not a mapping")
 
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "scenarios"

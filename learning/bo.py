@@ -4,16 +4,19 @@ The paper maximises J with UCB mu + beta*sigma. skopt minimises, so the optimise
 -J and uses LCB with kappa = beta: argmin (-mu) - beta*sigma = argmax mu + beta*sigma.
 The surrogate is a GP with a squared-exponential (RBF) kernel, a signal variance and a
 white-noise term (each beat's J is noisy); skopt normalises the inputs to [0, 1].
-The first n_random points are drawn uniformly at random (seeded).
+The first n_random points are drawn uniformly at random (seeded). `UCBOptimizer` is a
+`cosim.plugins.Learner`; it ignores the context and the info it is told.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Mapping
 
 import numpy as np
 from skopt import Optimizer
 from skopt.learning import GaussianProcessRegressor
 from skopt.learning.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+
+from .io import Posterior
 
 
 def make_gp(n_dims: int, seed: int) -> GaussianProcessRegressor:
@@ -22,13 +25,6 @@ def make_gp(n_dims: int, seed: int) -> GaussianProcessRegressor:
               + WhiteKernel(1e-3, (1e-6, 1e0)))
     return GaussianProcessRegressor(kernel=kernel, normalize_y=True, n_restarts_optimizer=1,
                                     random_state=seed)
-
-
-@dataclass
-class Posterior:
-    mean: np.ndarray  # J, shape (len(grid_y), len(grid_x))
-    std: np.ndarray
-    acquisition: np.ndarray  # mean + beta * std
 
 
 class UCBOptimizer:
@@ -46,13 +42,21 @@ class UCBOptimizer:
         self.X: list[list[float]] = []
         self.J: list[float] = []
 
-    def ask(self) -> list[float]:
+    def ask(self, context: Mapping[str, float] | None = None) -> list[float]:
         return [float(v) for v in self.opt.ask()]
 
-    def tell(self, x: list[float], J: float) -> None:
-        self.X.append(list(x))
+    def tell(self, theta: list[float], context: Mapping[str, float] | None, J: float,
+             info: Mapping[str, float] | None = None) -> None:
+        self.X.append(list(theta))
         self.J.append(float(J))
-        self.opt.tell(list(x), -float(J))
+        self.opt.tell(list(theta), -float(J))
+
+    def state(self) -> dict:
+        out: dict = {"told": len(self.J)}
+        if self.J:
+            x, J = self.best
+            out |= {"best_theta": [float(v) for v in x], "best_J": J}
+        return out
 
     @property
     def best(self) -> tuple[list[float], float]:
@@ -60,7 +64,8 @@ class UCBOptimizer:
         return self.X[i], self.J[i]
 
     def posterior(self, grid_x: np.ndarray, grid_y: np.ndarray) -> Posterior | None:
-        """The current GP over a grid (None until a GP has been fitted)."""
+        """The current GP over a grid (None until a GP has been fitted); the learning loop
+        stores it when a learner has this method."""
         if not self.opt.models:
             return None
         gx, gy = np.meshgrid(grid_x, grid_y)

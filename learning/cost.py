@@ -1,4 +1,4 @@
-"""The reference-learning cost (paper eq. bo_cost) and the per-beat ICP metrics.
+"""The reference-learning cost (paper eq. bo_cost) of one beat.
 
     J(theta) = -(p_amp - p_amp_ref)^2 - lambda * E,    E = sum_i p_i^2 over one beat,
 
@@ -14,11 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def beat_metrics(p: np.ndarray) -> tuple[float, float]:
-    """(mean, peak-to-peak) of one beat's ICP samples."""
-    p = np.asarray(p, float)
-    return float(p.mean()), float(p.max() - p.min())
+from cosim.beats import mean_and_amplitude
 
 
 def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 1.0,
@@ -27,7 +23,7 @@ def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 1.0,
     p = np.asarray(p, float)
     if p.size < 2:
         raise ValueError("a beat needs at least two ICP samples")
-    _, amp = beat_metrics(p)
+    _, amp = mean_and_amplitude(p)
     dev = p - baseline_mean
     e = float(np.dot(dev, dev))
     if energy == "mean":

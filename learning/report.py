@@ -1,7 +1,8 @@
 """Figures and tables of the reference-learning (Bayesian optimisation) layer.
 
 They read the `/learning` group of a run file (an open h5py File, from
-`cosim.recorder.open_run`):
+`cosim.recorder.open_run`) through `learning.io`, and find the ICP, the position and its
+reference through the file's `roles` and `references` attributes:
 
 - `bo_posterior_figure`: the paper's Fig. 5, the GP posterior mean, variance and
   acquisition over (delay, magnitude) at a few snapshots;
@@ -11,14 +12,13 @@ They read the `/learning` group of a run file (an open h5py File, from
 - `learning_figures`: all of them, and nothing for a run without a learning layer.
 
 Each function writes into the folder `out` and returns the paths it wrote: figures as
-PNG and PDF (through `cosim.figures`), tables as Markdown and CSV. `cosim.report`
-registers `learning_figures` among the per-run figures.
+PNG and PDF (through `cosim.figures`), tables as Markdown and CSV. `learning_figures`
+is registered as a per-run report (entry-point group `icpwb.reports`).
 """
 from __future__ import annotations
 
 import csv as _csv
 import math
-from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -26,36 +26,21 @@ import h5py
 import numpy as np
 
 from cosim.figures import pyplot, save_figure
+from cosim.report import references_of, roles_of
+
+from .io import IterationRow, PeriodRow, has_learning, read_info, read_posterior, read_table
 
 MAX_SNAPSHOTS = 6  # posterior columns of Fig. 5
-NAN = float("nan")
-POSTERIOR = ("mean", "std", "acquisition", "after_iteration", "next_delay_s", "next_magnitude_mm")
 
 
 # -- helpers -------------------------------------------------------------------------
 
 
-def _attr(f: h5py.File, name: str) -> float:
-    """A scalar attribute of /learning as a float, NaN when it is missing."""
-    value = f["learning"].attrs.get(name)
-    return NAN if value is None else float(np.asarray(value).reshape(-1)[0])
-
-
-def _columns(f: h5py.File, table: str) -> dict[str, np.ndarray]:
-    """The columns of /learning/<table>, cut to their common length (a live or killed
-    file may have columns one block apart); empty when the table is missing."""
-    group = f["learning"].get(table)
-    if not isinstance(group, h5py.Group) or not len(group):
-        return {}
-    n = min(len(group[c]) for c in group)
-    return {c: np.asarray(group[c][:n], dtype=float) for c in group}
-
-
-def _window(group: h5py.Group | None, name: str, t0: float, t1: float
+def _window(group: h5py.Group | None, name: str | None, t0: float, t1: float
             ) -> tuple[np.ndarray, np.ndarray] | None:
     """Time and values of `group[name]` for t0 <= time <= t1 (against `group['time']`),
     reading only that slice; None when the channel is missing."""
-    if group is None or name not in group or "time" not in group:
+    if group is None or name is None or name not in group or "time" not in group:
         return None
     n = min(len(group["time"]), len(group[name]))
     time = group["time"][:n]
@@ -71,13 +56,14 @@ def _signal_figure(f: h5py.File, t0: float, t1: float, figsize: tuple[float, flo
     fig, (ax_icp, ax_pos) = plt.subplots(2, 1, sharex=True, figsize=figsize,
                                          gridspec_kw={"height_ratios": [3, 2]})
     traces, controller = f.get("traces"), f.get("controller")
-    icp = _window(traces, "Phantom.icp", t0, t1)
+    roles, references = roles_of(f), references_of(f)
+    icp = _window(traces, roles.get("icp"), t0, t1)
     if icp is not None:
         ax_icp.plot(*icp, lw=0.8, color="C0")
-    ref = _window(controller, "reference_mm", t0, t1)
+    ref = _window(controller, references.get("position"), t0, t1)
     if ref is not None:
         ax_pos.plot(*ref, lw=1.2, color="0.55", label="reference")
-    pos = _window(traces, "Motor.position", t0, t1)
+    pos = _window(traces, roles.get("position"), t0, t1)
     if pos is not None:
         ax_pos.plot(*pos, lw=0.8, color="C1", label="position")
     ax_icp.set_ylabel("ICP [mmHg]")
@@ -108,21 +94,18 @@ def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
     beta std, in units of J, maximised) over delay (x) and magnitude (y), one column per
     snapshot (up to six, evenly spaced, first and last included). Red dots are the points
     the GP was fitted on, the orange cross is the point proposed next."""
-    post = f["learning"].get("posterior")
-    needed = (*POSTERIOR, "grid_delay_s", "grid_magnitude_mm")
-    if not isinstance(post, h5py.Group) or any(name not in post for name in needed):
+    snapshots = read_posterior(f)
+    if snapshots is None:
         return []
-    delay, magnitude = post["grid_delay_s"][:], post["grid_magnitude_mm"][:]
-    after = post["after_iteration"][:].astype(int)
-    next_point = np.column_stack([post["next_delay_s"][:], post["next_magnitude_mm"][:]])
-    evaluated = _columns(f, "iterations")
-    beta = _attr(f, "beta")
-    rows = [("mean", np.asarray, "posterior mean of J"),
-            ("std", np.square, "posterior variance of J"),
-            ("acquisition", np.asarray, f"acquisition (mean + {_fmt(beta, '.3g')} std)")]
-    cols = _snapshots(min(len(post[name]) for name in POSTERIOR))
-    if not cols:
-        return []
+    delay, magnitude, snap, post = snapshots
+    after = snap.after_iteration.astype(int)
+    next_point = np.column_stack([snap.next_delay_s, snap.next_magnitude_mm])
+    evaluated = read_table(f, IterationRow)
+    rows = [(post.mean, np.asarray, "posterior mean of J"),
+            (post.std, np.square, "posterior variance of J"),
+            (post.acquisition, np.asarray,
+             f"acquisition (mean + {_fmt(read_info(f).beta, '.3g')} std)")]
+    cols = _snapshots(len(after))
 
     plt = pyplot()
     from matplotlib.ticker import MaxNLocator
@@ -131,13 +114,13 @@ def bo_posterior_figure(f: h5py.File, out: Path) -> list[Path]:
                              figsize=(3.1 * len(cols) + 0.6, 2.6 * len(rows) + 0.4))
     for j, k in enumerate(cols):
         n = int(after[k])
-        for i, (name, transform, label) in enumerate(rows):
+        for i, (surface, transform, label) in enumerate(rows):
             ax = axes[i, j]
-            cs = ax.contourf(delay, magnitude, transform(post[name][k]), levels=14, cmap="viridis")
+            cs = ax.contourf(delay, magnitude, transform(surface[k]), levels=14, cmap="viridis")
             fig.colorbar(cs, ax=ax, fraction=0.046, pad=0.03,
                          ticks=MaxNLocator(5)).ax.tick_params(labelsize=7)
-            if evaluated:  # clip_on=False: points on the bounds stay visible
-                ax.plot(evaluated["delay_s"][:n], evaluated["magnitude_mm"][:n], "o", ms=4,
+            if evaluated is not None:  # clip_on=False: points on the bounds stay visible
+                ax.plot(evaluated.delay_s[:n], evaluated.magnitude_mm[:n], "o", ms=4,
                         color="red", mec="white", mew=0.5, clip_on=False,
                         label="evaluated points")
             ax.plot(*next_point[k], "x", ms=9, mew=2.2, color="orange", clip_on=False,
@@ -159,21 +142,21 @@ def bo_iterations_figure(f: h5py.File, out: Path, first: int = 6) -> list[Path]:
     `first` iterations. A dashed line marks where each iteration's reference became
     active, labelled with the iteration number; the heartbeat periods that counted
     towards each score are shaded."""
-    it = _columns(f, "iterations")
-    if not it or not len(it["start_s"]):
+    it = read_table(f, IterationRow)
+    if it is None or not len(it.start_s):
         return []
-    k = min(first, len(it["start_s"]))
-    t0 = float(it["start_s"][0])
-    t1 = float(np.nanmax(np.r_[it["start_s"][:k], it["end_s"][:k]]))  # end_s is NaN if unscored
+    k = min(first, len(it.start_s))
+    t0 = float(it.start_s[0])
+    t1 = float(np.nanmax(np.r_[it.start_s[:k], it.end_s[:k]]))
     t0 -= 0.02 * (t1 - t0)
     fig, ax_icp, ax_pos = _signal_figure(f, t0, t1, figsize=(11, 5.2))
-    periods = _columns(f, "periods")
-    note = " (shaded: periods counted in the score)" if periods else ""
-    if periods:
-        counted = (periods["counted"] > 0.5) & (periods["iteration"] <= it["iteration"][k - 1])
-        for s, e in zip(periods["start_s"][counted], periods["end_s"][counted]):
+    periods = read_table(f, PeriodRow)
+    note = " (shaded: periods counted in the score)" if periods is not None else ""
+    if periods is not None:
+        counted = (periods.counted > 0.5) & (periods.iteration <= it.iteration[k - 1])
+        for s, e in zip(periods.start_s[counted], periods.end_s[counted]):
             ax_icp.axvspan(s, e, color="C2", alpha=0.08, lw=0)
-    for number, start in zip(it["iteration"][:k], it["start_s"][:k]):
+    for number, start in zip(it.iteration[:k], it.start_s[:k]):
         for ax in (ax_icp, ax_pos):
             ax.axvline(start, color="k", ls="--", lw=0.8)
         ax_icp.text(start, 1.01, f"{int(number)}", transform=ax_icp.get_xaxis_transform(),
@@ -186,28 +169,28 @@ def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> lis
     """Fig. 7: ICP and motor position from `before` seconds ahead of the final phase to
     its end, the motor at rest and then driven by the best reference, with the baseline
     and actuated mean (dashed) and peak-to-peak annotated."""
-    start, end = _attr(f, "final_start_s"), _attr(f, "final_end_s")
+    info = read_info(f)
+    start, end = info.final_start_s, info.final_end_s
     if math.isnan(start) or math.isnan(end):
         return []
     t0 = max(start - before, 0.0)
     fig, ax_icp, _ = _signal_figure(f, t0, end, figsize=(10, 5))
-    b0, b1 = _attr(f, "baseline_start_s"), _attr(f, "baseline_end_s")
+    b0, b1 = info.baseline_start_s, info.baseline_end_s
     if not math.isnan(b0) and b1 > t0:
         ax_icp.axvspan(max(b0, t0), min(b1, end), color="0.5", alpha=0.12, lw=0)
     ax_icp.axvspan(start, end, color="C3", alpha=0.07, lw=0)
-    parts = [("baseline", t0, start, "baseline_mean_mmHg", "baseline_amp_mmHg", "0.3"),
-             ("actuated", start, end, "actuated_mean_mmHg", "actuated_amp_mmHg", "C3")]
-    for label, s, e, mean_key, amp_key, color in parts:
-        mean, amp = _attr(f, mean_key), _attr(f, amp_key)
+    parts = [("baseline", t0, start, info.baseline_mean_mmHg, info.baseline_amp_mmHg, "0.3"),
+             ("actuated", start, end, info.actuated_mean_mmHg, info.actuated_amp_mmHg, "C3")]
+    for label, s, e, mean, amp, color in parts:
         if not math.isnan(mean):
             ax_icp.hlines(mean, s, e, colors=color, linestyles="--", lw=1.1)
         ax_icp.text(0.5 * (s + e), 0.97, f"{label}\nmean {_fmt(mean, '.2f')} mmHg\n"
                     f"peak-to-peak {_fmt(amp, '.2f')} mmHg", transform=ax_icp.get_xaxis_transform(),
                     ha="center", va="top", fontsize=8, color=color,
                     bbox={"boxstyle": "round", "fc": "white", "ec": color, "alpha": 0.85})
-    ax_icp.set_title(f"best reference: delay {_fmt(_attr(f, 'theta_best_delay_s'), '.3f')} s, "
-                     f"magnitude {_fmt(_attr(f, 'theta_best_magnitude_mm'), '.3f')} mm; "
-                     f"amplification {_fmt(_attr(f, 'amplification'), '.2f')}", fontsize=9)
+    ax_icp.set_title(f"best reference: delay {_fmt(info.theta_best_delay_s, '.3f')} s, "
+                     f"magnitude {_fmt(info.theta_best_magnitude_mm, '.3f')} mm; "
+                     f"amplification {_fmt(info.amplification, '.2f')}", fontsize=9)
     ax_icp.margins(y=0.35)
     return save_figure(fig, out, "final_modulation")
 
@@ -216,20 +199,20 @@ def table3(f: h5py.File, out: Path) -> list[Path]:
     """Table III as `learning_table.md` and `learning_table.csv`: baseline and actuated
     peak-to-peak ICP, amplification, baseline mean, the largest mean ICP increase
     (absolute and relative), the optimal reference, the number of iterations and J_best."""
-    a = partial(_attr, f)
-    it = _columns(f, "iterations")
+    a = read_info(f)
+    it = read_table(f, IterationRow)
     rows = [
-        ("baseline peak-to-peak ICP", "mmHg", a("baseline_amp_mmHg"), ".2f"),
-        ("actuated peak-to-peak ICP", "mmHg", a("actuated_amp_mmHg"), ".2f"),
-        ("amplification factor", "-", a("amplification"), ".2f"),
-        ("baseline mean ICP", "mmHg", a("baseline_mean_mmHg"), ".2f"),
+        ("baseline peak-to-peak ICP", "mmHg", a.baseline_amp_mmHg, ".2f"),
+        ("actuated peak-to-peak ICP", "mmHg", a.actuated_amp_mmHg, ".2f"),
+        ("amplification factor", "-", a.amplification, ".2f"),
+        ("baseline mean ICP", "mmHg", a.baseline_mean_mmHg, ".2f"),
         ("max. absolute mean ICP increase", "mmHg",
-         a("max_mean_increase_pct") / 100.0 * a("baseline_mean_mmHg"), ".2f"),
-        ("max. relative mean ICP increase", "%", a("max_mean_increase_pct"), ".1f"),
-        ("optimal reference delay", "s", a("theta_best_delay_s"), ".3f"),
-        ("optimal reference magnitude", "mm", a("theta_best_magnitude_mm"), ".3f"),
-        ("iterations", "-", len(it["iteration"]) if it else 0, "d"),
-        ("J_best", "-", a("J_best"), ".4g"),
+         a.max_mean_increase_pct / 100.0 * a.baseline_mean_mmHg, ".2f"),
+        ("max. relative mean ICP increase", "%", a.max_mean_increase_pct, ".1f"),
+        ("optimal reference delay", "s", a.theta_best_delay_s, ".3f"),
+        ("optimal reference magnitude", "mm", a.theta_best_magnitude_mm, ".3f"),
+        ("iterations", "-", len(it.iteration) if it is not None else 0, "d"),
+        ("J_best", "-", a.J_best, ".4g"),
     ]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -246,7 +229,7 @@ def table3(f: h5py.File, out: Path) -> list[Path]:
 
 def learning_figures(f: h5py.File, out: Path) -> list[Path]:
     """All learning figures and Table III; [] for a run without /learning/iterations."""
-    if not isinstance(f.get("learning"), h5py.Group) or "iterations" not in f["learning"]:
+    if not has_learning(f):
         return []
     out = Path(out)
     return (bo_posterior_figure(f, out) + bo_iterations_figure(f, out)

@@ -6,6 +6,13 @@
 name: identify
 duration: 60.0            # s, simulated: 70 % for the fit, the last 30 % for validation
 seed: 1                   # seeds the position noise and the PRBS
+roles:                      # what each channel means: every layer finds channels by role
+  icp: Phantom.icp
+  ecg: Phantom.ecg
+  position: Motor.position
+  velocity: Motor.velocity
+  current: Motor.current
+  balloon_volume: Balloon.volume
 plant:
   communication_step: 0.001   # s
   fmus:                       # stepped in this order (Gauss-Seidel)

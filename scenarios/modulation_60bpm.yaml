@@ -5,6 +5,13 @@
 name: modulation_60bpm
 duration: 600.0           # s at most: the run ends when learning is done
 seed: 1
+roles:                      # what each channel means: every layer finds channels by role
+  icp: Phantom.icp
+  ecg: Phantom.ecg
+  position: Motor.position
+  velocity: Motor.velocity
+  current: Motor.current
+  balloon_volume: Balloon.volume
 plant:
   communication_step: 0.001
   fmus:
@@ -23,10 +30,9 @@ plant:
 controller:
   type: offset_free_mpc
   period: 0.01
-  model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
-  measurements: [Motor.position, Phantom.ecg]   # the learning layer adds Phantom.icp
-  actuator: Motor.current
+  # measurements [position, ecg] and actuator current: from the roles
   options:
+    model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
     horizon: 15
     disturbance: input          # B_d = B, C_d = 0 (see README: tracks better than output)
     observer_poles: [0.1, 0.15, 0.2]
@@ -44,6 +50,7 @@ reference:
   down_s: 0.05
 output: {dir: ../runs}
 learning:
+  learner: gp_ucb          # a name in the icpwb.learners registry (icpwb plugins lists them)
   iterations: 20
   random_points: 5
   beta: 2.0

@@ -3,6 +3,10 @@
 name: plant_only
 duration: 20.0            # s, simulated
 seed: 1
+roles:                      # what each channel means: every layer finds channels by role
+  icp: Phantom.icp
+  ecg: Phantom.ecg
+  balloon_volume: Balloon.volume
 plant:
   communication_step: 0.001   # s; 1 ms keeps the co-simulation error below 0.01 mm rms
   fmus:                       # stepped in this order (Gauss-Seidel)
@@ -18,8 +22,7 @@ plant:
     Balloon.position: 0.63    # mm: motor parked at baseline
   noise:
     Phantom.icp: 0.0          # mmHg std of the pressure sensor
-  limits:
-    icp: {channel: Phantom.icp, min: 0.0, max: 40.0}
+  # limits: the defaults of the bound roles (icp: 0..40 mmHg); `limits: {icp: null}` removes it
 controller:
   type: none
 output:

@@ -4,6 +4,13 @@
 name: tracking_pid
 duration: 30.0
 seed: 1
+roles:                      # what each channel means: every layer finds channels by role
+  icp: Phantom.icp
+  ecg: Phantom.ecg
+  position: Motor.position
+  velocity: Motor.velocity
+  current: Motor.current
+  balloon_volume: Balloon.volume
 plant:
   communication_step: 0.001
   fmus:
@@ -21,10 +28,9 @@ plant:
 controller:
   type: pid
   period: 0.01
-  model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
-  measurements: [Motor.position, Phantom.ecg]
-  actuator: Motor.current
-  options: {}
+  # measurements [position, ecg] and actuator current: from the roles
+  options:
+    model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
 reference:
   baseline_mm: 0.63
   delay_s: 0.06

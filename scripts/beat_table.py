@@ -18,7 +18,7 @@ import h5py
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _runfile import channels, open_run, read_trace  # noqa: E402
+from _runfile import RunFileError, channels, open_run, read_trace  # noqa: E402
 
 
 def r_peaks(time: np.ndarray, ecg: np.ndarray, min_rr_s: float = 0.3,
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with open_run(args.run) as f:
             table, source = load_table(f)
-    except (OSError, KeyError) as exc:
+    except (OSError, KeyError, RunFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     rows = list(zip(table["start_s"], table["mean"], table["amp"]))

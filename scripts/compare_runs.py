@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _runfile import open_run, read_trace, run_seed, run_status  # noqa: E402
+from _runfile import RunFileError, open_run, read_trace, run_seed, run_status  # noqa: E402
 
 
 def difference(t_ref: np.ndarray, y_ref: np.ndarray, t: np.ndarray,
@@ -54,6 +54,9 @@ def main(argv: list[str] | None = None) -> int:
         try:
             with open_run(path) as f:
                 data.append((path, run_status(f), run_seed(f), *read_trace(f, args.channel)))
+        except RunFileError as exc:  # its message names the file
+            print(f"error: {exc}", file=sys.stderr)
+            return 1
         except (OSError, KeyError) as exc:
             print(f"error: {path}: {exc}", file=sys.stderr)
             return 1

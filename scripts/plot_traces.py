@@ -19,7 +19,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _runfile import channels, open_run, read_trace, run_status  # noqa: E402
+from _runfile import RunFileError, channels, open_run, read_trace, run_status  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -37,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     out = args.out or args.run.with_name(f"{args.run.stem}_traces.png")
     try:
         f = open_run(args.run)
-    except OSError as exc:
+    except (OSError, RunFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     with f:

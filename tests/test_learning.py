@@ -1,22 +1,28 @@
-"""Reference learning: the cost, the UCB optimiser, and a short run on the FMUs."""
+"""Reference learning: the cost, the UCB optimiser, Algorithm 1 on a stand-in tracking
+controller (unit level), and short and full runs on the FMUs."""
 from __future__ import annotations
 
-
+import h5py
 import numpy as np
 import pytest
 
+from cosim.beats import mean_and_amplitude
+from cosim.plugins import Learner, LimitView, Roles, RunContext
 from cosim.recorder import open_run
 from cosim.runner import run_scenario
 from cosim.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 from learning.bo import UCBOptimizer
-from learning.cost import beat_metrics, cost
+from learning.cost import cost
+from learning.io import IterationRow, PeriodRow, read_info, read_posterior, read_table
+from learning.plugin import GPUCBPlugin, LearningOptions
+from wbtest_learning import FakeTracking, H5Sink, drive
 
 SCENARIOS = SCENARIO_DIR
 
 
 def test_cost_on_hand_computed_beats():
     p = np.array([15.0, 15.5, 16.0, 15.0])  # mean 15.375, peak-to-peak 1.0
-    assert beat_metrics(p) == (15.375, 1.0)
+    assert mean_and_amplitude(p) == (15.375, 1.0)
     # amp_ref 2, baseline mean 15: J = -(1 - 2)^2 - lambda * E, E = 0 + 0.25 + 1 + 0 = 1.25
     assert cost(p, 2.0, 15.0, 1.0, "sum") == pytest.approx(-1.0 - 1.25)
     assert cost(p, 2.0, 15.0, 1.0, "mean") == pytest.approx(-1.0 - 1.25 / 4)
@@ -32,7 +38,7 @@ def test_ucb_picks_the_analytic_argmax_of_a_known_posterior():
     rng = np.random.default_rng(0)
     for _ in range(6):
         x = [float(rng.uniform(0, 0.2)), float(rng.uniform(0.2, 1.25))]
-        opt.tell(x, -((x[0] - 0.06) / 0.1) ** 2 - (x[1] - 1.0) ** 2)
+        opt.tell(x, {}, -((x[0] - 0.06) / 0.1) ** 2 - (x[1] - 1.0) ** 2, {})
     proposal = opt.ask()
     gx, gy = np.linspace(0, 0.2, 201), np.linspace(0.2, 1.25, 211)
     post = opt.posterior(gx, gy)
@@ -53,11 +59,83 @@ def test_the_loop_finds_the_optimum_of_a_cheap_objective():
     for seed in (1, 2, 3):
         opt = UCBOptimizer([(0.0, 0.2), (0.2, 1.25)], beta=2.0, n_random=5, seed=seed)
         for _ in range(20):
-            x = opt.ask()
-            opt.tell(x, J(x))
+            x = opt.ask({})
+            opt.tell(x, {}, J(x), {})
         found.append(opt.best[0])
+        assert isinstance(opt, Learner)
+        assert opt.state() == {"told": 20, "best_theta": opt.best[0], "best_J": opt.best[1]}
     for x in found:
         assert abs(x[0] - 0.07) < 0.03 and abs(x[1] - 0.9) < 0.15
+
+
+SHORT = dict(iterations=6, random_points=3, periods=2, baseline_periods=3, final_periods=3,
+             max_settle_periods=4)
+
+
+def _attached(say=lambda text: None, **options):
+    tracking = FakeTracking()
+    ctx = RunContext(period=0.01, seed=7, base_dir=SCENARIOS, roles=Roles({"icp": "Brain.icp"}),
+                     limits={"position": LimitView("Drive.position", 0.0, 2.6)}, say=say)
+    ctrl = GPUCBPlugin().attach(tracking, LearningOptions(**(SHORT | options)), ctx)
+    ctrl.reset(None)
+    return ctrl, tracking
+
+
+def test_algorithm_1_writes_each_iteration_as_it_finishes(tmp_path):
+    """Baseline, settled and counted beats, GP snapshots and the final run, on the
+    stand-in plant; each iteration's row is in the file when its line is said, so a run
+    killed later keeps it."""
+    f = h5py.File(tmp_path / "run.h5", "w")
+    lines, rows_seen = [], []
+
+    def say(text):
+        lines.append(text)
+        if text.startswith("iteration"):
+            rows_seen.append(len(read_table(f, IterationRow).J))
+
+    ctrl, tracking = _attached(say)
+    ctrl.open_results(H5Sink(f))
+    assert ctrl.measurements == tracking.measurements + ["Brain.icp"]
+    assert ctrl.references == tracking.references and ctrl.measurement_units["Brain.icp"] == "mmHg"
+    drive(ctrl, tracking)
+    assert ctrl.finished and rows_seen == [1, 2, 3, 4, 5, 6]
+    assert lines[0].startswith("baseline:") and lines[-1].startswith("final run at theta_best")
+    blocks = ctrl.summary_blocks()
+    lb, ib = blocks["learning"], blocks["icp"]
+    assert lb["iterations"] == 6 and lb["complete"] and lb["unsettled_iterations"] == 0
+    assert ib["baseline_mean_mmHg"] == pytest.approx(15.0, abs=0.01)
+    assert ib["baseline_amp_mmHg"] == pytest.approx(1.0, abs=0.01)
+    assert ctrl.summary()["learner"]["told"] == 6 and ctrl.summary()["kind"] == "fake"
+
+    it, per, info = read_table(f, IterationRow), read_table(f, PeriodRow), read_info(f)
+    assert np.array_equal(it.iteration, np.arange(1, 7))
+    assert np.all(it.settle_periods == 1) and np.all(it.counted_periods == 2)
+    assert len(per.J) == 18 and per.counted.sum() == 12  # one settling beat each
+    assert np.all(np.diff(per.start_s) > 0) and np.all(it.end_s > it.start_s)
+    assert (info.theta_best_delay_s, info.theta_best_magnitude_mm, info.J_best) == (
+        lb["theta_best"]["delay_s"], lb["theta_best"]["magnitude_mm"], lb["J_best"])
+    assert info.amplification == ib["amplification"] and info.amp_ref_mmHg == 2 * ib["baseline_amp_mmHg"]
+    assert info.beta == 2.0 and info.periods_per_iteration == 2
+    assert info.baseline_end_s == it.start_s[0] and info.final_start_s < info.final_end_s
+    grid_d, grid_m, snap, post = read_posterior(f)
+    assert np.array_equal(snap.after_iteration, [3, 4, 5])  # fitted from the 3rd point on
+    assert post.mean.shape == (3, len(grid_m), len(grid_d))
+    assert np.array_equal(snap.next_delay_s, it.delay_s[3:])  # the point asked next is run
+    f.close()
+
+
+def test_a_reset_makes_a_new_learner_and_repeats_the_run():
+    ctrl, tracking = _attached()
+    first_learner = ctrl.learner
+    drive(ctrl, tracking)
+    first = [(i.delay_s, i.magnitude_mm, i.J) for i in ctrl.iterations]
+    ctrl.reset(None)
+    assert ctrl.learner is not first_learner and not ctrl.iterations and not ctrl.finished
+    drive(ctrl, tracking)
+    assert [(i.delay_s, i.magnitude_mm, i.J) for i in ctrl.iterations] == first
+    # The thetas are the GP-UCB's own: the same seed asked directly gives the random start.
+    direct = UCBOptimizer([(0.0, 0.2), (0.2, 1.25)], beta=2.0, n_random=3, seed=7)
+    assert direct.ask({}) == list(first[0][:2])
 
 
 @pytest.fixture(scope="module")
@@ -86,19 +164,16 @@ def test_short_learning_run_writes_its_groups_and_summary(short_run):
     # The run stopped when learning was done, well before the scenario's 600 s.
     assert summary["sim_time_s"] < 100
     with open_run(summary["run_file"]) as f:
-        g = f["learning"]
-        it = g["iterations"]
-        assert it["J"].shape == (4,) and np.all(np.isfinite(it["J"][:]))
-        assert np.all(it["counted_periods"][:] == 2)
-        assert np.all((it["delay_s"][:] >= 0) & (it["delay_s"][:] <= 0.2))
-        assert np.all((it["magnitude_mm"][:] >= 0.2) & (it["magnitude_mm"][:] <= 1.25))
-        per = g["periods"]
-        assert per["counted"][:].sum() == 8
-        post = g["posterior"]
-        assert post["mean"].shape[1:] == (len(post["grid_magnitude_mm"]), len(post["grid_delay_s"]))
-        assert post["mean"].shape[0] == 2  # GP snapshots after the 3rd and 4th point
-        assert g.attrs["amplification"] == pytest.approx(ib["amplification"])
-        assert "/learning/iterations" in f and f["controller/iteration"][:].max() == 4
+        it = read_table(f, IterationRow)
+        assert it.J.shape == (4,) and np.all(np.isfinite(it.J))
+        assert np.all(it.counted_periods == 2)
+        assert np.all((it.delay_s >= 0) & (it.delay_s <= 0.2))
+        assert np.all((it.magnitude_mm >= 0.2) & (it.magnitude_mm <= 1.25))
+        assert read_table(f, PeriodRow).counted.sum() == 8
+        grid_d, grid_m, snap, post = read_posterior(f)
+        assert post.mean.shape == (2, len(grid_m), len(grid_d))  # GP fitted on 2 and 3 points
+        assert read_info(f).amplification == pytest.approx(ib["amplification"])
+        assert f["controller/iteration"][:].max() == 4
 
 
 @pytest.mark.slow

@@ -1,15 +1,22 @@
-"""The learning report (Fig. 5-7, Table III) on a synthetic run file with the layout the
-learning layer writes: no FMUs and no simulation needed."""
+"""The learning report (Fig. 5-7, Table III) and the /learning layout (learning.io) on a
+synthetic run file written through a ResultSink: no FMUs and no simulation needed."""
 from __future__ import annotations
 
 import csv
+import json
+from dataclasses import fields
 from pathlib import Path
 
 import h5py
 import numpy as np
 import pytest
 
-from learning.report import _snapshots, learning_figures
+from cosim.figures import pyplot
+from learning.io import (GRIDS, Info, IterationRow, LearningWriter, PeriodRow, Posterior,
+                         PosteriorRow, columns, has_learning, read_info, read_posterior,
+                         read_table)
+from learning.report import _signal_figure, _snapshots, learning_figures
+from wbtest_learning import H5Sink
 
 PERIOD = 1.0  # s, 60 BPM
 BASELINE = (2.0, 8.0)
@@ -39,33 +46,33 @@ def _posterior(points: np.ndarray, values: np.ndarray, d: np.ndarray, m: np.ndar
     return (w @ values) / (w.sum(-1) + 0.2), 1.0 / np.sqrt(1.0 + 3.0 * w.sum(-1))
 
 
-def _learning_loop(rng: np.random.Generator) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-    """Thetas of every iteration (random first, then the acquisition's argmax) and the
-    posterior snapshots after each fit."""
+def _learning_loop(rng: np.random.Generator):
+    """Thetas of every iteration (random first, then the acquisition's argmax), the grids,
+    and the posterior snapshots after each fit."""
     grid_d, grid_m = np.linspace(*DELAY_BOUNDS, 20), np.linspace(*MAG_BOUNDS, 15)
     d, m = np.meshgrid(grid_d, grid_m)  # (G2, G1)
     theta = np.column_stack([rng.uniform(*DELAY_BOUNDS, N_RANDOM), rng.uniform(*MAG_BOUNDS, N_RANDOM)])
-    snaps: dict[str, list] = {k: [] for k in ("mean", "std", "acquisition", "after_iteration",
-                                              "next_delay_s", "next_magnitude_mm")}
+    snaps = []
     for n in range(N_RANDOM, N_ITER + 1):
         mean, std = _posterior(theta, _score(*theta.T), d, m)
         acq = mean + BETA * std
         i = np.unravel_index(np.argmax(acq), acq.shape)
         nxt = (grid_d[i[1]], grid_m[i[0]])
-        for key, value in zip(snaps, (mean, std, acq, n, *nxt)):
-            snaps[key].append(value)
+        snaps.append((PosteriorRow(n, *nxt), Posterior(mean, std, acq)))
         if n < N_ITER:
             theta = np.vstack([theta, nxt])
-    post = {k: np.asarray(v, dtype=float) for k, v in snaps.items()}
-    post.update(grid_delay_s=grid_d, grid_magnitude_mm=grid_m)
-    return theta, post
+    return theta, (grid_d, grid_m), snaps
 
 
-def _write_run(path: Path, learning: bool = True) -> dict[str, float]:
-    """A run file with traces, controller reference and (optionally) a full /learning
-    group; returns the /learning attributes written."""
+ROLES = {"icp": "Brain.icp", "position": "Drive.position"}  # not the built-in names
+REFERENCES = {"position": "setpoint_mm"}
+
+
+def _write_run(path: Path, learning: bool = True) -> dict:
+    """A run file with traces, the controller's reference and (optionally) a full
+    /learning group written through LearningWriter; returns what was written."""
     rng = np.random.default_rng(3)
-    theta, post = _learning_loop(rng)
+    theta, grids, snaps = _learning_loop(rng)
     starts = LEARN_START + ITER_LEN * np.arange(N_ITER)
     ends = starts + ITER_LEN
     best = int(np.argmax(_score(*theta.T)))
@@ -92,51 +99,52 @@ def _write_run(path: Path, learning: bool = True) -> dict[str, float]:
     tc = np.arange(0.0, FINAL[1], 1e-2)
 
     final_amp = BASE_AMP * gain[best]
-    attrs = dict(baseline_mean_mmHg=BASE_MEAN, baseline_amp_mmHg=BASE_AMP, amp_ref_mmHg=BASE_AMP,
-                 cost_lambda=0.5, beta=BETA, n_random=float(N_RANDOM),
-                 theta_best_delay_s=theta[best, 0], theta_best_magnitude_mm=theta[best, 1],
-                 J_best=float(_score(*theta[best])), baseline_start_s=BASELINE[0],
-                 baseline_end_s=BASELINE[1], final_start_s=FINAL[0], final_end_s=FINAL[1],
-                 actuated_mean_mmHg=BASE_MEAN * (1 + 0.1 * (gain[best] - 1)),
-                 actuated_amp_mmHg=final_amp, amplification=final_amp / BASE_AMP,
-                 max_mean_increase_pct=10.0 * (gain.max() - 1))
+    info = Info(baseline_mean_mmHg=BASE_MEAN, baseline_amp_mmHg=BASE_AMP, amp_ref_mmHg=BASE_AMP,
+                cost_lambda=0.5, beta=BETA, n_random=float(N_RANDOM),
+                theta_best_delay_s=theta[best, 0], theta_best_magnitude_mm=theta[best, 1],
+                J_best=float(_score(*theta[best])), baseline_start_s=BASELINE[0],
+                baseline_end_s=BASELINE[1], final_start_s=FINAL[0], final_end_s=FINAL[1],
+                actuated_mean_mmHg=BASE_MEAN * (1 + 0.1 * (gain[best] - 1)),
+                actuated_amp_mmHg=final_amp, amplification=final_amp / BASE_AMP,
+                max_mean_increase_pct=10.0 * (gain.max() - 1))
+    n_per = int(ITER_LEN / PERIOD)
+    J = _score(*theta.T)
+    iterations = [IterationRow(k + 1, *theta[k], starts[k], J[k], 1, n_per - 1, 1, ends[k],
+                               BASE_AMP * gain[k], BASE_MEAN * (1 + 0.1 * (gain[k] - 1)))
+                  for k in range(N_ITER)]
+    periods = [PeriodRow(LEARN_START + PERIOD * q, LEARN_START + PERIOD * (q + 1), q // n_per + 1,
+                         int(q % n_per > 0), 0.05 * np.exp(-(q % n_per)),
+                         iterations[q // n_per].mean_mmHg, iterations[q // n_per].amp_mmHg,
+                         J[q // n_per]) for q in range(N_ITER * n_per)]
 
     with h5py.File(path, "w") as f:
+        f.attrs["roles"] = json.dumps(ROLES)
+        f.attrs["references"] = json.dumps(REFERENCES)
         f["traces/time"] = t
-        f["traces/Phantom.icp"] = icp
-        f["traces/Motor.position"] = reference(t - 0.01) + 0.002 * rng.standard_normal(t.size)
+        f["traces/" + ROLES["icp"]] = icp
+        f["traces/" + ROLES["position"]] = reference(t - 0.01) + 0.002 * rng.standard_normal(t.size)
         f["controller/time"] = tc
-        f["controller/reference_mm"] = reference(tc)
-        group = f.create_group("learning")
-        if not learning:
-            return attrs
-        group.attrs.update(attrs)
-        group.attrs["delay_bounds"] = np.array(DELAY_BOUNDS)
-        group.attrs["magnitude_bounds"] = np.array(MAG_BOUNDS)
-        n_per = int(ITER_LEN / PERIOD)
-        iterations = dict(iteration=np.arange(1, N_ITER + 1), delay_s=theta[:, 0],
-                          magnitude_mm=theta[:, 1], J=_score(*theta.T),
-                          settle_periods=np.ones(N_ITER), counted_periods=np.full(N_ITER, n_per - 1),
-                          settled=np.ones(N_ITER), start_s=starts, end_s=ends,
-                          amp_mmHg=BASE_AMP * gain, mean_mmHg=BASE_MEAN * (1 + 0.1 * (gain - 1)))
-        p_start = LEARN_START + PERIOD * np.arange(N_ITER * n_per)
-        p_iter = np.repeat(np.arange(1, N_ITER + 1), n_per)
-        periods = dict(start_s=p_start, end_s=p_start + PERIOD, iteration=p_iter,
-                       counted=(np.arange(p_start.size) % n_per > 0).astype(float),
-                       convergence_mm=0.05 * np.exp(-(np.arange(p_start.size) % n_per)),
-                       mean_mmHg=iterations["mean_mmHg"][p_iter - 1],
-                       amp_mmHg=iterations["amp_mmHg"][p_iter - 1], J=iterations["J"][p_iter - 1])
-        for table, columns in (("iterations", iterations), ("periods", periods), ("posterior", post)):
-            for name, values in columns.items():
-                group[f"{table}/{name}"] = np.asarray(values, dtype=float)
-    return attrs
+        f["controller/" + REFERENCES["position"]] = reference(tc)
+        f.create_group("learning")
+        if learning:
+            out = LearningWriter(H5Sink(f), {"energy": "mean", "delay_bounds": np.array(DELAY_BOUNDS)},
+                                 *grids)
+            out.info(**vars(info))
+            for row in iterations:
+                out.iteration(row)
+            for row in periods:
+                out.period(row)
+            for row, post in snaps:
+                out.posterior(row, post)
+    return {"info": info, "iterations": iterations, "periods": periods, "snaps": snaps,
+            "grids": grids}
 
 
 MAGIC = {".png": b"\x89PNG", ".pdf": b"%PDF"}
 
 
 def test_learning_figures_write_every_figure_and_table_iii(tmp_path):
-    attrs = _write_run(tmp_path / "run.h5")
+    attrs = vars(_write_run(tmp_path / "run.h5")["info"])
     out = tmp_path / "report"
     with h5py.File(tmp_path / "run.h5", "r") as f:
         made = learning_figures(f, out)
@@ -178,3 +186,57 @@ def test_snapshots_are_evenly_spaced_and_keep_first_and_last():
     assert _snapshots(3) == [0, 1, 2]
     assert _snapshots(1) == [0]
     assert _snapshots(0) == []
+
+
+def test_io_round_trip_through_a_sink(tmp_path):
+    """What LearningWriter appends, the readers give back: every column, unit and scalar."""
+    written = _write_run(tmp_path / "run.h5")
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        assert has_learning(f)
+        for table, rows in ((IterationRow, written["iterations"]), (PeriodRow, written["periods"])):
+            back = read_table(f, table)
+            for name, unit in columns(table):
+                assert np.array_equal(getattr(back, name), [getattr(r, name) for r in rows]), name
+                assert f[table.PATH][name].attrs["unit"] == unit
+        assert f[IterationRow.PATH].attrs["energy"] == "mean"
+        np.testing.assert_equal(vars(read_info(f)), vars(written["info"]))  # NaN == NaN
+        grid_d, grid_m, rows, post = read_posterior(f)
+        assert np.array_equal(grid_d, written["grids"][0]) and np.array_equal(grid_m, written["grids"][1])
+        assert np.array_equal(rows.after_iteration, [r.after_iteration for r, _ in written["snaps"]])
+        for fld in fields(Posterior):
+            assert np.array_equal(getattr(post, fld.name),
+                                  [getattr(p, fld.name) for _, p in written["snaps"]])
+        assert set(f[PosteriorRow.PATH].attrs) == set(GRIDS)
+
+
+def test_readers_cut_a_killed_file_to_complete_rows(tmp_path):
+    """A file whose last row reached only some columns (killed between two writes) reads
+    as the rows complete in all of them; a missing table reads as None."""
+    _write_run(tmp_path / "run.h5")
+    with h5py.File(tmp_path / "run.h5", "r+") as f:
+        first = f[IterationRow.PATH][columns(IterationRow)[0][0]]
+        first.resize((len(first) + 1,))  # a row begun but not finished
+        mean = f[PosteriorRow.PATH + "/mean"]
+        mean.resize((len(mean) + 1, *mean.shape[1:]))  # a surface ahead of its row
+        del f[PeriodRow.PATH]
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        assert len(read_table(f, IterationRow).J) == N_ITER
+        assert len(read_posterior(f)[3].mean) == N_ITER - N_RANDOM + 1
+        assert read_table(f, PeriodRow) is None
+        assert learning_figures(f, tmp_path / "report")  # Fig. 6 without shading, the rest
+
+
+def test_signal_figures_find_their_channels_through_the_roles(tmp_path):
+    _write_run(tmp_path / "run.h5")
+    plt = pyplot()
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        fig, ax_icp, ax_pos = _signal_figure(f, 10.0, 20.0, figsize=(4, 3))
+        assert len(ax_icp.lines) == 1 and len(ax_pos.lines) == 2  # ICP; reference, position
+        assert ax_icp.lines[0].get_xdata().min() >= 10.0
+        plt.close(fig)
+    with h5py.File(tmp_path / "run.h5", "r+") as f:
+        del f.attrs["roles"]  # an old or foreign file: nothing is guessed from names
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        fig, ax_icp, ax_pos = _signal_figure(f, 10.0, 20.0, figsize=(4, 3))
+        assert len(ax_icp.lines) == 0 and len(ax_pos.lines) == 1
+        plt.close(fig)

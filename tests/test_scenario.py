@@ -8,9 +8,12 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cosim.scenario import PLANT_ONLY, ScenarioError, load_scenario, load_scenario_text, parse_scenario
+from cosim.plant import fmu_path
+from cosim.scenario import (PLANT_ONLY, SCENARIO_DIR, ScenarioError, load_scenario,
+                            load_scenario_text, parse_scenario)
 
 BASE = yaml.safe_load(PLANT_ONLY.read_text())
+TRACKING = yaml.safe_load((SCENARIO_DIR / "tracking_offset_free_mpc.yaml").read_text())
 
 
 def refuse(data, match: str):
@@ -35,8 +38,8 @@ def test_default_scenario_loads_into_typed_objects():
     assert list(sc.plant.fmus) == ["Balloon", "Phantom"]
     assert sc.plant.links == [("Phantom", "icp", "Balloon", "icp"),
                               ("Balloon", "volume", "Phantom", "balloon_volume")]
-    assert set(sc.plant.limits) >= {"position", "velocity", "current", "icp"}
-    assert loaded.fmu_path("Balloon").name == "Balloon.fmu"
+    assert set(sc.limits) == {"icp"}  # the only default limit whose role is bound
+    assert sc.roles["icp"] == "Phantom.icp"
 
 
 def test_unknown_keys_are_refused_with_their_path():
@@ -53,6 +56,9 @@ def test_wrong_types_and_ranges_are_refused_with_their_path():
 
 
 def test_a_reference_that_breaks_the_position_limit_is_refused():
+    def with_(path, value):
+        return dict(copy.deepcopy(TRACKING), **{path: value})
+
     refuse(with_("reference", {"magnitude_mm": 2.5}),
            r"reference\.magnitude_mm: baseline 0\.63 \+ magnitude 2\.5 = 3\.13 mm breaks the "
            r"position limit 2\.6 mm")
@@ -77,7 +83,7 @@ def test_fmu_paths_are_relative_to_the_scenario_file(tmp_path):
     text = PLANT_ONLY.read_text().replace("builtin:Phantom", "../my/Phantom.fmu")
     p = tmp_path / "sub" / "s.yaml"
     p.write_text(text)
-    assert load_scenario(p).fmu_path("Phantom") == (tmp_path / "sub" / "../my/Phantom.fmu")
+    assert fmu_path(load_scenario(p), "Phantom") == (tmp_path / "sub" / "../my/Phantom.fmu")
 
 
 def test_sweeps_expand_to_a_grid_of_validated_runs():
@@ -121,7 +127,8 @@ def _paths(node, prefix=()):
             yield from _paths(v, prefix + (i,))
 
 
-PATHS = list(_paths(BASE)) + [("sweep",), ("reference",), ("learning",), ("controller", "class")]
+PATHS = list(_paths(BASE)) + [("sweep",), ("reference",), ("learning",), ("controller", "class"),
+                              ("roles",), ("roles", "icp"), ("plant", "limits")]
 
 
 def _accept_or_refuse(fn, *args):
@@ -157,3 +164,47 @@ def test_fuzz_arbitrary_text(text):
 @given(data=value)
 def test_fuzz_arbitrary_documents(data):
     _accept_or_refuse(load_scenario_text, yaml.safe_dump(data), "fuzz.yaml")
+
+
+# --- strict values -----------------------------------------------------------------------
+def test_duplicated_yaml_keys_are_refused_with_the_line():
+    with pytest.raises(ScenarioError, match=r"^d\.yaml:3: YAML syntax error: duplicated key 'duration'"):
+        load_scenario_text("name: x\nduration: 1\nduration: 2\n", "d.yaml")
+
+
+def test_booleans_are_not_numbers_and_values_must_be_finite():
+    refuse(with_("duration", True), r"duration: .*not a boolean")
+    refuse(with_("plant.noise", {"Phantom.icp": float("inf")}), r"plant\.noise\.Phantom\.icp: .*finite")
+    refuse(with_("plant.limits", {"icp": {"max": float("nan")}}), r"plant\.limits\.icp\.max: .*finite")
+    refuse(with_("plant.fmus.Phantom.parameters", {"heart_rate": float("nan")}), r"heart_rate")
+
+
+def test_unsafe_names_and_empty_sweeps_are_refused():
+    refuse(with_("name", ".."), r"^s\.yaml: name: .*not a usable folder name")
+    refuse(with_("name", "a/b"), r"^s\.yaml: name: ")
+    data = with_("plant.fmus", {"Bal.loon": {"path": "x.fmu"}})
+    refuse(data, r"FMU name 'Bal\.loon' must be an identifier")
+    refuse(with_("sweep", {"seed": []}), r"sweep\.seed: .*at least 1 item")
+
+
+def test_dotted_parameter_names_can_be_swept_and_long_names_do_not_collide():
+    data = with_("sweep", {"plant.fmus.Phantom.parameters.solver.tolerance": [1e-6, 1e-7]})
+    runs = parse_scenario(data, "s.yaml").expand()
+    params = [r.scenario.plant.fmus["Phantom"].parameters for _, r in runs]
+    assert params[0]["solver.tolerance"] == 1e-6 and params[1]["solver.tolerance"] == 1e-7
+    data = with_("name", "n" * 70)
+    data["sweep"] = {"plant.fmus.Phantom.parameters.heart_rate": [60.123456, 60.123457]}
+    names = [n for n, _ in parse_scenario(data, "s.yaml").expand()]
+    assert len(set(names)) == 2 and all(len(n) <= 80 for n in names)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(path=st.sampled_from(list(_paths(TRACKING))), new=value)
+def test_fuzz_values_of_a_plugin_scenario(path, new):
+    """Values (not only structure) of a scenario with controller and reference plug-ins."""
+    data = copy.deepcopy(TRACKING)
+    node = data
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = new
+    _accept_or_refuse(parse_scenario, data, "fuzz.yaml")

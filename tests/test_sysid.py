@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from control.excitation import PRBSHold
-from control.sysid import (IdentifiedModel, discrete_physical, identify, identify_run, read_run,
-                           simulate)
-from cosim.controller_api import ControllerContext
+from control.identify import identify, identify_run, read_run
+from control.model import IdentifiedModel, discrete_physical, simulate
+from cosim.plugins import ControllerContext
 from cosim.recorder import open_run
 from cosim.runner import run_scenario
 from cosim.scenario import SCENARIO_DIR, load_scenario, parse_scenario
@@ -24,7 +24,7 @@ SCENARIO = SCENARIO_DIR / "identify.yaml"
 DT = 0.01
 
 # True plant parameters (models_fmu/modelica/Motor.mo, Balloon.mo), used only to judge
-# the identified model here; control.sysid never sees them.
+# the identified model here; control.identify never sees them.
 MASS, K_FORCE = 0.5, 10.0  # kg, N/A
 C_VISC = 0.050  # N/(mm/s)  (50 N s/m)
 C_LINE = 2.0 * 0.7 * 700.0 * 133.322387415e-6  # N/(mm/s): R_line * area^2, the catheter flow
@@ -90,7 +90,7 @@ def test_identify_refuses_bad_input():
 # ------------------------------------------------------------------------ the excitation
 def test_excitation_is_dropped_outside_and_turned_inwards_near_the_limits():
     ctrl = PRBSHold(settle_s=0.0)
-    ctrl.reset(ControllerContext(DT, 0.0, None, None, seed=5))
+    ctrl.reset(ControllerContext(DT, 0.0, seed=5))
     u, log = np.zeros(1), np.zeros(2)
     ctrl.step(0.0, np.array([1.15]), u, log)
     assert abs(log[0]) == pytest.approx(0.4)  # inside: full PRBS amplitude
@@ -206,3 +206,29 @@ def test_save_load_round_trip(fmu_run, tmp_path):
         IdentifiedModel.load(tmp_path / "bad.json")
     with pytest.raises(ValueError, match="missing"):
         IdentifiedModel.from_dict({"A": [[1, 0], [0, 1]]})
+
+
+# ------------------------------------------------------------------------ icpwb identify
+def test_identify_command_writes_the_model(fmu_dir, tmp_path, capsys):
+    """The subcommand the control package adds to icpwb (entry point icpwb.commands), on a
+    short excitation run (6 s: enough samples for the fit, not for a good model)."""
+    import argparse
+
+    from control.identify import add_command, cmd_identify
+
+    parser = argparse.ArgumentParser()
+    add_command(parser.add_subparsers())
+    loaded = load_scenario(SCENARIO)
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text(parse_scenario(dict(loaded.raw, duration=6.0), loaded.source,
+                                       loaded.base_dir).text)
+    args = parser.parse_args(["identify", str(scenario), "--out", str(tmp_path / "m.json"),
+                              "--runs", str(tmp_path / "runs")])
+    assert args.func is cmd_identify
+    assert args.func(args) == 0
+    model = IdentifiedModel.load(tmp_path / "m.json")
+    run_file = tmp_path / "runs" / "identify" / "run.h5"
+    assert model.dt == DT and model.source == str(run_file)
+    # The model is the estimator's on that run file, whatever the command did around it.
+    assert np.array_equal(model.A, identify_run(run_file).A)
+    assert f"model written to {tmp_path / 'm.json'}" in capsys.readouterr().out

@@ -144,6 +144,7 @@ def scenario(base: Path, fmu: Path, name: str, connections: list[str] | None = N
         name: {name}
         duration: {DURATION}
         seed: 1
+        roles: {{icp: Phantom.icp, ecg: Phantom.ecg, balloon_volume: Balloon.volume}}
         plant:
           communication_step: {STEP}
           fmus:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control.sysid import IdentifiedModel
+from control.model import IdentifiedModel
 from cosim.recorder import open_run
 from cosim.report import make_report
 from cosim.runner import run_scenario
@@ -60,9 +60,9 @@ def test_input_disturbance_model_tracks_better_than_the_output_one(fmu_dir, tmp_
     _, runs = table
     loaded = load_scenario(SCENARIOS / "tracking_offset_free_mpc.yaml")
     raw = dict(loaded.raw, name="of_output")
-    raw["controller"] = dict(raw["controller"], options={"disturbance": "output",
-                                                         "observer_poles": [0.3, 0.35, 0.4],
-                                                         "memory_lag": 1})
+    options = dict(raw["controller"]["options"], disturbance="output",
+                   observer_poles=[0.3, 0.35, 0.4], memory_lag=1)
+    raw["controller"] = dict(raw["controller"], options=options)
     out_model = run_scenario(parse_scenario(raw, "output-variant", loaded.base_dir), tmp_path)
     assert out_model["tracking"]["mate_mm"] > runs["offset_free_mpc"]["tracking"]["mate_mm"]
     assert out_model["controller"]["disturbance_model"] == "output"

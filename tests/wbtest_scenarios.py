@@ -10,6 +10,8 @@ THREE_FMU = """
 name: {name}
 duration: {duration}
 seed: {seed}
+roles: {{icp: Phantom.icp, ecg: Phantom.ecg, position: Motor.position, velocity: Motor.velocity,
+        current: Motor.current, balloon_volume: Balloon.volume}}
 plant:
   communication_step: 0.001
   fmus:
@@ -33,6 +35,7 @@ PARKED = """
 name: {name}
 duration: {duration}
 seed: {seed}
+roles: {{icp: Phantom.icp, ecg: Phantom.ecg, balloon_volume: Balloon.volume}}
 plant:
   fmus:
     Balloon: {{path: builtin:Balloon}}

@@ -1,4 +1,4 @@
-"""System identification of the MPC's prediction model from an excitation run.
+"""Identification of the MPC's prediction model (control.model) from an excitation run.
 
 Model (state x = [position mm, velocity mm/s], input u = motor current A, dt = 10 ms):
 
@@ -62,168 +62,23 @@ fields rather than inverting the velocity row of A.
 """
 from __future__ import annotations
 
-import json
+import argparse
+import sys
 import time as _time
-from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import expm, toeplitz
+from scipy.linalg import toeplitz
 from scipy.optimize import least_squares
+
+from cosim.recorder import open_run
+
+from .model import IdentifiedModel, discrete_physical
 
 STRUCTURES = ("physical", "spring", "general")
 # Upper bound of the fitted damping a [1/s]: at a dt = 100 the velocity settles within a
 # sample and the fit is first order in effect; beyond it a is no longer identifiable.
 A_MAX = 1e4
-
-
-# ------------------------------------------------------------------------------ model
-@dataclass
-class IdentifiedModel:
-    """The identified discrete model and how well it predicts (see the module docstring)."""
-
-    A: np.ndarray  # (2, 2)
-    B: np.ndarray  # (2, 1)
-    C: np.ndarray  # (1, 2) = [[1, 0]]
-    dt: float  # s
-    fit_pct: float  # estimation part
-    validation_fit_pct: float
-    validation_nrmse_pct: float
-    validation_max_error_mm: float
-    source: str = ""
-    notes: str = ""
-    structure: str = "physical"
-    # Continuous parameters of the chosen structure (for 'general': of the structured fit
-    # it started from): x'' = -k x - a x' + b u.
-    a: float | None = None  # 1/s, damping over mass
-    b: float | None = None  # mm/s^2 per A, force constant over mass
-    k: float | None = None  # 1/s^2, stiffness over mass (spring structure only)
-    validation_rms_error_mm: float | None = None
-    horizon: int = 20  # samples per prediction window of the metrics
-    past: int = 20  # samples before a window used to estimate its initial state and bias
-    candidates: dict = field(default_factory=dict)  # every structure: A, B, parameters, metrics
-    identification_time_s: float | None = None
-
-    def __post_init__(self) -> None:
-        self.A = np.asarray(self.A, dtype=float).reshape(2, 2)
-        self.B = np.asarray(self.B, dtype=float).reshape(2, 1)
-        self.C = np.asarray(self.C, dtype=float).reshape(1, 2)
-        self.dt = float(self.dt)
-
-    def bias_at(self, position_mm: float) -> float:
-        """The input bias [A] (u + d acts on the model) that the fit found at a position:
-        the constant disturbance an MPC without an observer has to assume there."""
-        sb = self.candidates.get(self.structure, {}).get("segment_bias_a", {})
-        if "per_mm" in sb:
-            return float(sb["at_0mm"] + sb["per_mm"] * position_mm)
-        return float(sb.get("median", 0.0))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        for key in ("A", "B", "C"):
-            d[key] = getattr(self, key).tolist()
-        return _jsonable(d)
-
-    def save(self, path: Path | str) -> Path:
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        tmp.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
-        tmp.replace(path)
-        return path
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "IdentifiedModel":
-        names = set(cls.__dataclass_fields__)
-        missing = [n for n in ("A", "B", "C", "dt") if n not in d]
-        if missing:
-            raise ValueError(f"identified model: missing {', '.join(missing)}")
-        kw = {k: v for k, v in d.items() if k in names}
-        for key in ("fit_pct", "validation_fit_pct", "validation_nrmse_pct", "validation_max_error_mm"):
-            kw.setdefault(key, float("nan"))
-        return cls(**kw)
-
-    @classmethod
-    def load(cls, path: Path | str) -> "IdentifiedModel":
-        path = Path(path)
-        try:
-            data = json.loads(path.read_text())
-        except OSError as exc:
-            raise ValueError(f"{path}: cannot read the identified model ({exc.strerror})") from None
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: not a JSON model file ({exc.msg}, line {exc.lineno})") from None
-        try:
-            return cls.from_dict(data)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: {exc}") from None
-
-    def summary(self) -> str:
-        lines = [f"structure {self.structure}, dt {self.dt} s",
-                 f"A = {np.array2string(self.A, precision=6)}",
-                 f"B = {np.array2string(self.B.ravel(), precision=6)}",
-                 f"a = {self.a:.4g} 1/s, b = {self.b:.4g} mm/s^2/A"
-                 + (f", k = {self.k:.4g} 1/s^2" if self.k is not None else "")
-                 if self.a is not None else "",
-                 f"fit (estimation) {self.fit_pct:.2f} %, validation fit {self.validation_fit_pct:.2f} %, "
-                 f"validation NRMSE {self.validation_nrmse_pct:.2f} %, max error "
-                 f"{self.validation_max_error_mm:.4f} mm ({self.horizon}-step predictions)"]
-        return "\n".join(s for s in lines if s)
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, np.integer)):
-        return obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return None if np.isnan(obj) else (1e308 if obj > 0 else -1e308)
-    return obj
-
-
-# --------------------------------------------------------------------- discretisation
-def continuous(a: float, b: float, k: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """(Ac, Bc) of x' = [[0, 1], [-k, -a]] x + [[0], [b]] u."""
-    return np.array([[0.0, 1.0], [-k, -a]]), np.array([[0.0], [b]])
-
-
-def zoh(Ac: np.ndarray, Bc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Exact zero-order-hold discretisation: expm([[Ac, Bc], [0, 0]] dt)."""
-    n, m = Bc.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = Ac, Bc
-    E = expm(M * dt)
-    return E[:n, :n], E[:n, n:]
-
-
-def discrete_physical(a: float, b: float, dt: float, k: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    return zoh(*continuous(a, b, k), dt)
-
-
-def simulate(model, x0, u, d: float = 0.0) -> np.ndarray:
-    """Output y_k = C x_k, k = 0..len(u)-1, of x_{k+1} = A x_k + B (u_k + d) from x0.
-
-    `model` is an IdentifiedModel or anything with A, B (and optionally C) attributes,
-    or an (A, B) pair."""
-    if isinstance(model, tuple):
-        A, B = model
-        C = np.array([[1.0, 0.0]])
-    else:
-        A, B = model.A, model.B
-        C = getattr(model, "C", np.array([[1.0, 0.0]]))
-    A = np.asarray(A, float)
-    B = np.asarray(B, float).reshape(-1)
-    C = np.asarray(C, float).reshape(-1)
-    u = np.asarray(u, float).ravel() + d
-    x = np.array(x0, float).reshape(-1)
-    y = np.empty(len(u))
-    for i, ui in enumerate(u):
-        y[i] = C @ x
-        x = A @ x + B * ui
-    return y
 
 
 # ------------------------------------------------------------------- the estimator
@@ -521,14 +376,13 @@ def _notes(cands, chosen, structure, horizon, past, seg, n_est, n_val, dt, withi
 
 
 # --------------------------------------------------------------------------- run files
-def read_run(run_file: Path | str, skip_s: float = 1.0):
-    """(time, u, y, dt) from a run's /controller group: u = command.Motor.current (after
-    clamping, i.e. what the motor received), y = measured.Motor.position (noise included)."""
-    from cosim.recorder import open_run
-
+def read_run(run_file: Path | str, skip_s: float = 1.0, position: str = "Motor.position",
+             current: str = "Motor.current"):
+    """(time, u, y, dt) from a run's /controller group: u = command.<current> (after
+    clamping, i.e. what the motor received), y = measured.<position> (noise included)."""
     with open_run(run_file) as f:
         g = f.get("controller")
-        need = ["time", "command.Motor.current", "measured.Motor.position"]
+        need = ["time", f"command.{current}", f"measured.{position}"]
         if g is None or any(k not in g for k in need):
             raise ValueError(f"{run_file}: no /controller/{{{', '.join(need)}}}: not a run with a "
                              f"position-measuring current controller")
@@ -541,10 +395,47 @@ def read_run(run_file: Path | str, skip_s: float = 1.0):
     return t[keep], u[keep], y[keep], dt
 
 
-def identify_run(run_file: Path | str, skip_s: float = 1.0, **kwargs) -> IdentifiedModel:
+def identify_run(run_file: Path | str, skip_s: float = 1.0, position: str = "Motor.position",
+                 current: str = "Motor.current", **kwargs) -> IdentifiedModel:
     """identify() on a run file's controller traces (the first `skip_s` seconds, the
     approach to the first level, are left out)."""
-    t, u, y, dt = read_run(run_file, skip_s)
+    t, u, y, dt = read_run(run_file, skip_s, position, current)
     kwargs.setdefault("dt", round(dt, 9))
     kwargs.setdefault("source", str(run_file))
     return identify(t, u, y, **kwargs)
+
+
+# ------------------------------------------------------------------------- icpwb identify
+def add_command(subparsers) -> None:
+    """`icpwb identify SCENARIO [--out MODEL] [--runs DIR]` (entry point icpwb.commands)."""
+    p = subparsers.add_parser("identify", help="excite the motor and fit the MPC's (A, B) model")
+    p.add_argument("scenario", help="an excitation scenario, e.g. scenarios/identify.yaml")
+    p.add_argument("--out", help="model file (default: <run folder>/model.json)")
+    p.add_argument("--runs", help="where the excitation run goes (default: its output.dir)")
+    p.set_defaults(func=cmd_identify)
+
+
+def cmd_identify(args: argparse.Namespace) -> int:
+    """Run the excitation scenario, fit the model to its run file, write the model JSON."""
+    # Imported here: the CLI glue needs the runner, the estimator alone does not.
+    from cosim.cli import EXIT_FAILED, EXIT_INTERRUPTED, _progress_bar
+    from cosim.runner import RunFailed, run_scenario
+    from cosim.scenario import load_scenario
+
+    loaded = load_scenario(args.scenario)
+    bar, update = _progress_bar(loaded.scenario.duration, f"identify {loaded.scenario.name}")
+    try:
+        summary = run_scenario(loaded, Path(args.runs) if args.runs else None, progress=update)
+    except RunFailed as exc:
+        bar.close()
+        print(f"icpwb: error: {exc}", file=sys.stderr)
+        return EXIT_INTERRUPTED if exc.status == "interrupted" else EXIT_FAILED
+    bar.close()
+    roles = loaded.scenario.roles  # the excitation's channels; today's names if unbound
+    model = identify_run(summary["run_file"], position=roles.get("position", "Motor.position"),
+                         current=roles.get("current", "Motor.current"))
+    out = Path(args.out) if args.out else Path(summary["run_file"]).parent / "model.json"
+    model.save(out)
+    print(model.summary())
+    print(f"model written to {out}")
+    return 0

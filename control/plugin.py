@@ -1,0 +1,167 @@
+"""The tracking controllers as plug-ins: entry points `pid`, `mpc`, `offset_free_mpc` of
+the group icpwb.controllers (see cosim.plugins).
+
+Each validates `controller.options` (`TrackingOptions`) and the scenario's `reference`
+section (`ReferenceSpec`), checks the pulse against the position limit, and builds a
+`TrackingController` around its own strategy.
+"""
+from __future__ import annotations
+
+from typing import Annotated, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, field_validator
+
+from cosim.plugins import ControllerIO, ControllerPlugin, RunContext
+
+from .model import IdentifiedModel
+from .mpc import Limits
+from .reference import PulseShape
+from .tracking import MPCStrategy, OffsetFreeStrategy, PIDStrategy, Strategy, TrackingController
+
+# Strict numbers: YAML's `true` is no 1, and an infinite gain or time is a typo.
+Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Whole = Annotated[int, Field(strict=True)]
+Pole = Annotated[float, Field(strict=True, gt=-1.0, lt=1.0)]  # a stable observer pole
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class ReferenceSpec(_Section):
+    """The scenario's `reference` section: the pulse of one beat (control.reference)."""
+
+    baseline_mm: Real = Field(0.63, ge=0.0)
+    delay_s: Real = Field(0.06, ge=0.0, le=1.0)
+    rise_s: Real = Field(0.06, gt=0.0, le=1.0)
+    up_s: Real = Field(0.04, ge=0.0, le=1.0)
+    fall_s: Real = Field(0.06, gt=0.0, le=1.0)
+    magnitude_mm: Real = Field(1.0, ge=0.0)
+    neg_magnitude_mm: Real = Field(0.0, ge=0.0)
+    down_s: Real = Field(0.05, ge=0.0, le=1.0)
+
+    def shape(self) -> PulseShape:
+        return PulseShape(**self.model_dump())
+
+
+class TrackingOptions(_Section):
+    """`controller.options` of the tracking controllers; each kind reads what it uses."""
+
+    kind: ClassVar[str] = "tracking"  # named in the error for a missing model
+    model: str | None = Field(None, validate_default=True,
+                              description="identified model JSON, relative to the scenario")
+    horizon: Whole = Field(15, ge=1, le=200)  # MPC ticks; also the reference preview
+    disturbance: Literal["input", "output"] = "input"
+    observer_poles: tuple[Pole, Pole, Pole] = (0.1, 0.15, 0.2)  # of [x; d]
+    state_poles: tuple[Pole, Pole] = (0.5, 0.55)  # of x, for the MPC without disturbance model
+    periodic_memory: StrictBool = True
+    memory_lag: Whole = Field(2, ge=0, le=100)  # ticks
+    memory_gain: Real = Field(0.5, gt=0.0, le=1.0)
+    pid_tau_c: Real = Field(0.1, gt=0.0, le=10.0)  # s, closed-loop time constant
+    solver: Literal["daqp", "osqp"] = "daqp"
+
+    @field_validator("model")
+    @classmethod
+    def _model_given(cls, v: str | None) -> str:
+        if not v:
+            raise ValueError(f"the {cls.kind} controller needs an identified model file "
+                             f"(make one with `icpwb identify`)")
+        return v
+
+    @field_validator("observer_poles", "state_poles")
+    @classmethod
+    def _distinct(cls, v: tuple[float, ...]) -> tuple[float, ...]:
+        if len(set(v)) < len(v):  # one measured output: each pole can be placed once
+            raise ValueError(f"poles {list(v)} must differ from each other")
+        return v
+
+
+class PIDOptions(TrackingOptions):
+    kind: ClassVar[str] = "pid"
+
+
+class MPCOptions(TrackingOptions):
+    kind: ClassVar[str] = "mpc"
+
+
+class OffsetFreeMPCOptions(TrackingOptions):
+    kind: ClassVar[str] = "offset_free_mpc"
+
+
+def _box(ctx: RunContext, name: str) -> tuple[float, float]:
+    """The MPC's bounds from a limit; unbounded where the scenario sets none."""
+    lim = ctx.limits.get(name)
+    lo = None if lim is None else lim.min
+    hi = None if lim is None else lim.max
+    return (-float("inf") if lo is None else lo, float("inf") if hi is None else hi)
+
+
+class TrackingPlugin(ControllerPlugin):
+    """What the three kinds share; a subclass names its kind and makes its strategy."""
+
+    kind: ClassVar[str]
+    reference_model = ReferenceSpec
+
+    def strategy(self, model: IdentifiedModel, options: TrackingOptions, limits: Limits,
+                 baseline_mm: float, dt: float) -> Strategy:
+        raise NotImplementedError
+
+    def check(self, options: TrackingOptions | None, reference: ReferenceSpec | None,
+              ctx: RunContext) -> None:
+        lim = ctx.limits.get("position")
+        if reference is None or lim is None:
+            return
+        r = reference
+        if lim.max is not None and r.baseline_mm + r.magnitude_mm > lim.max:
+            raise ValueError(f"reference.magnitude_mm: baseline {r.baseline_mm} + magnitude "
+                             f"{r.magnitude_mm} = {r.baseline_mm + r.magnitude_mm:.4g} mm breaks "
+                             f"the position limit {lim.max} mm")
+        if lim.min is not None and r.baseline_mm - r.neg_magnitude_mm < lim.min:
+            raise ValueError(f"reference.neg_magnitude_mm: baseline {r.baseline_mm} - "
+                             f"{r.neg_magnitude_mm} is below the position limit {lim.min} mm")
+
+    def build(self, options: TrackingOptions, reference: ReferenceSpec | None, io: ControllerIO,
+              ctx: RunContext) -> TrackingController:
+        who = f"the {self.kind} controller"
+        measurements = io.measurements or [ctx.roles.require("position", who),
+                                           ctx.roles.require("ecg", who)]
+        if len(measurements) != 2:
+            raise ValueError(f"controller.measurements: {who} reads [position, ecg], "
+                             f"got {measurements}")
+        actuator = io.actuator or ctx.roles.require("current", who)
+        model = IdentifiedModel.load(ctx.path(options.model))
+        if abs(model.dt - ctx.period) > 1e-12:
+            raise ValueError(f"the identified model has dt={model.dt} s but the controller "
+                             f"period is {ctx.period} s")
+        shape = reference.shape() if reference is not None else PulseShape()
+        limits = Limits(pos=_box(ctx, "position"), vel=_box(ctx, "velocity"),
+                        u=_box(ctx, "current"))
+        strategy = self.strategy(model, options, limits, shape.baseline_mm, ctx.period)
+        return TrackingController(strategy, shape, ctx.period, options.horizon, measurements,
+                                  actuator)
+
+
+class PIDPlugin(TrackingPlugin):
+    kind, options_model = "pid", PIDOptions
+
+    def strategy(self, model, options, limits, baseline_mm, dt):
+        return PIDStrategy(model, dt, options.pid_tau_c, limits.u)
+
+
+class MPCPlugin(TrackingPlugin):
+    kind, options_model = "mpc", MPCOptions
+
+    def strategy(self, model, options, limits, baseline_mm, dt):
+        return MPCStrategy(model, baseline_mm, options.horizon, limits, options.state_poles,
+                           options.solver)
+
+
+class OffsetFreeMPCPlugin(TrackingPlugin):
+    kind, options_model = "offset_free_mpc", OffsetFreeMPCOptions
+    supports_learning = True
+
+    def strategy(self, model, options, limits, baseline_mm, dt):
+        o = options
+        return OffsetFreeStrategy(model, baseline_mm, dt, o.horizon, limits, o.disturbance,
+                                  o.observer_poles, o.periodic_memory, o.memory_lag,
+                                  o.memory_gain, o.solver)

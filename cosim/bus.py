@@ -1,0 +1,65 @@
+"""The bus layout: where every exchanged value lives, computed from names alone.
+
+All values exchanged between FMUs, constant inputs and the controller live in one
+float64 array. Its slots are, in order: the outputs each FMU must deliver (in stepping
+order), the constant inputs, the controller's actuators. Each FMU's outputs are read
+straight into its slice; its inputs are gathered from bus indices. This module is pure
+(no FMUs), so the layout can be tested on its own; `cosim.interface` checks the names
+against the FMUs first.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .scenario import split_channel
+
+CONSTANT, CONTROLLER = "plant.inputs", "controller"
+
+
+@dataclass(frozen=True)
+class UnitSlots:
+    name: str
+    outputs: list[str]  # variables read after each step, into bus[offset:offset+len]
+    offset: int
+    inputs: list[str]  # variables set before each step
+    in_index: np.ndarray  # bus index of each input's source
+
+
+@dataclass(frozen=True)
+class BusLayout:
+    slots: list[str]  # channel of each bus slot
+    index: dict[str, int]
+    units: list[UnitSlots]
+    n_outputs: int  # slots [0, n_outputs) are FMU outputs
+
+    def indices(self, channels: list[str]) -> np.ndarray:
+        return np.array([self.index[c] for c in channels], dtype=np.intp)
+
+
+def layout(units: list[str], driven: dict[str, str], constants: list[str], actuators: list[str],
+           needed: list[str]) -> BusLayout:
+    """The bus of FMUs `units` (stepping order).
+
+    driven: input channel -> its source (an output channel, CONSTANT or CONTROLLER), in the
+    order the inputs are set; needed: every channel that must be on the bus (connection
+    sources, records, measurements, limits); actuators and constants are always there.
+    """
+    outs: dict[str, list[str]] = {u: [] for u in units}
+    for ch in needed:
+        f, v = split_channel(ch)
+        if ch not in actuators and v not in outs[f]:
+            outs[f].append(v)
+    slots = [f"{u}.{v}" for u in units for v in outs[u]]
+    n_out = len(slots)
+    slots += list(constants) + list(actuators)
+    index = {ch: i for i, ch in enumerate(slots)}
+    unit_slots, offset = [], 0
+    for u in units:
+        ins = [split_channel(ch)[1] for ch in driven if split_channel(ch)[0] == u]
+        src = [index[f"{u}.{v}"] if driven[f"{u}.{v}"] in (CONSTANT, CONTROLLER)
+               else index[driven[f"{u}.{v}"]] for v in ins]
+        unit_slots.append(UnitSlots(u, outs[u], offset, ins, np.array(src, dtype=np.intp)))
+        offset += len(outs[u])
+    return BusLayout(slots, index, unit_slots, n_out)

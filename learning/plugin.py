@@ -1,0 +1,102 @@
+"""Learner plug-ins: the scenario's `learning` section -> Algorithm 1 around the controller.
+
+`EpisodicLearnerPlugin` validates the section (`LearningOptions`), checks it against the
+plant, and wraps a controller that supports learning in `LearningController` (baseline,
+settling, scoring, final run). The optimiser inside is whatever `make_learner` returns;
+`GPUCBPlugin` (entry point `gp_ucb`, the default) makes the paper's skopt GP-UCB.
+
+A third party's optimiser reuses the whole loop by overriding `make_learner` only. It
+returns a `cosim.plugins.Learner` over theta = [delay_s, magnitude_mm]; an optional
+`posterior(grid_delay, grid_magnitude) -> learning.io.Posterior | None` is stored for
+Fig. 5. For example::
+
+    from learning.plugin import EpisodicLearnerPlugin
+
+    class RandomSearch(EpisodicLearnerPlugin):
+        def make_learner(self, options, seed):
+            return MyRandomLearner([options.delay_s, options.magnitude_mm], seed)
+
+    # pyproject.toml of its package:
+    # [project.entry-points."icpwb.learners"]
+    # random_search = "mypkg.learners:RandomSearch"
+
+and a scenario picks it with `learning: {learner: random_search, iterations: 20, ...}`.
+Options of its own go into a subclass of `LearningOptions` set as `options_model`.
+"""
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from cosim.plugins import Controller, Learner, LearnerPlugin, RunContext
+from cosim.scenario import Count, Finite, Strict
+
+from .loop import LearningController
+
+
+class LearningOptions(Strict):
+    iterations: Count = Field(20, ge=1, le=200)
+    random_points: Count = Field(5, ge=1)
+    beta: Finite = Field(2.0, gt=0.0)
+    cost_lambda: Finite = Field(1.0, ge=0.0)
+    delay_s: tuple[Finite, Finite] = (0.0, 0.2)
+    magnitude_mm: tuple[Finite, Finite] = (0.2, 1.25)
+    periods: Count = Field(5, ge=1)
+    epsilon_mm: Finite = Field(0.01, gt=0.0)
+    max_settle_periods: Count = Field(30, ge=1)
+    baseline_periods: Count = Field(5, ge=1)
+    final_periods: Count = Field(10, ge=1)
+    energy: Literal["mean", "sum"] = Field("mean", description="E of the cost: sum or mean of p_i^2")
+
+    @model_validator(mode="after")
+    def _bounds(self):
+        for name in ("delay_s", "magnitude_mm"):
+            lo, hi = getattr(self, name)
+            if not lo < hi:
+                raise ValueError(f"{name}: lower bound {lo} must be below upper bound {hi}")
+        if self.random_points > self.iterations:
+            raise ValueError("random_points must not exceed iterations")
+        return self
+
+
+def _check_position(options: LearningOptions, ctx: RunContext, baseline_mm: float) -> None:
+    lim = ctx.limits.get("position")
+    hi = options.magnitude_mm[1]
+    if lim is not None and lim.max is not None and baseline_mm + hi > lim.max:
+        raise ValueError(f"learning.magnitude_mm: upper bound {hi} mm breaks the position "
+                         f"limit {lim.max} mm")
+
+
+class EpisodicLearnerPlugin(LearnerPlugin):
+    """Algorithm 1 with the learner of `make_learner` (override it)."""
+
+    options_model = LearningOptions
+
+    def make_learner(self, options: LearningOptions, seed: int) -> Learner:
+        raise NotImplementedError
+
+    def check(self, options: LearningOptions, ctx: RunContext) -> None:
+        ctx.roles.require("icp", "learning")
+        # The pulse baseline is the controller's (known at attach): here only what no
+        # baseline at or above the position limit's minimum can satisfy.
+        lim = ctx.limits.get("position")
+        _check_position(options, ctx, max(lim.min or 0.0, 0.0) if lim is not None else 0.0)
+
+    def attach(self, controller: Controller, options: LearningOptions,
+               ctx: RunContext) -> Controller:
+        if not all(hasattr(controller, a) for a in ("request_shape", "on_period")):
+            raise ValueError("learning: needs a controller that supports learning (offset_free_mpc)")
+        _check_position(options, ctx, controller.shape.baseline_mm)
+        return LearningController(controller, options, lambda: self.make_learner(options, ctx.seed),
+                                  ctx.roles.require("icp", "learning"), say=ctx.say)
+
+
+class GPUCBPlugin(EpisodicLearnerPlugin):
+    """The paper's GP-UCB (learning.bo)."""
+
+    def make_learner(self, options: LearningOptions, seed: int) -> Learner:
+        from .bo import UCBOptimizer  # skopt is imported only by a run that learns
+
+        return UCBOptimizer([tuple(options.delay_s), tuple(options.magnitude_mm)],
+                            beta=options.beta, n_random=options.random_points, seed=seed)

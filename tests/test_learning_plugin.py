@@ -1,0 +1,142 @@
+"""The learner plug-ins (learning.plugin): options, cross-checks, attaching, and a third
+party's learner in the same loop. Unit level: a stand-in tracking controller, no FMUs."""
+from __future__ import annotations
+
+import h5py
+import pytest
+from pydantic import ValidationError
+
+from cosim import plugins
+from cosim.plugins import LimitView, PluginError, Roles, RunContext
+from cosim.runner import make_controller
+from cosim.scenario import SCENARIO_DIR, ScenarioError, load_scenario, parse_scenario
+from learning.io import IterationRow, read_posterior, read_table
+from learning.loop import LearningController
+from learning.plugin import EpisodicLearnerPlugin, GPUCBPlugin, LearningOptions
+from wbtest_learning import FakeTracking, H5Sink, drive
+
+LIMITS = {"position": LimitView("Drive.position", 0.0, 2.6)}
+
+
+def _ctx(roles=None, limits=LIMITS, say=lambda text: None) -> RunContext:
+    return RunContext(period=0.01, seed=3, base_dir=".", roles=Roles(
+        {"icp": "Brain.icp"} if roles is None else roles), limits=limits, say=say)
+
+
+def test_gp_ucb_is_the_registered_default():
+    plugin = plugins.load(plugins.LEARNERS, "gp_ucb")
+    assert isinstance(plugin, GPUCBPlugin) and plugin.options_model is LearningOptions
+
+
+@pytest.mark.parametrize("section, message", [
+    ({"delay_s": [0.2, 0.1]}, "delay_s: lower bound 0.2 must be below upper bound 0.1"),
+    ({"iterations": 4, "random_points": 5}, "random_points must not exceed iterations"),
+    ({"iterations": 0}, "greater than or equal to 1"),
+    ({"iterations": True}, "not a boolean"),
+    ({"beta": float("inf")}, "finite"),
+    ({"energy": "max"}, "'mean' or 'sum'"),
+    ({"periodz": 3}, "Extra inputs are not permitted"),
+])
+def test_options_are_refused_with_a_reason(section, message):
+    with pytest.raises(ValidationError, match=message):
+        LearningOptions(**section)
+
+
+def test_check_needs_the_icp_role_and_a_reachable_magnitude():
+    plugin, ok = GPUCBPlugin(), LearningOptions()
+    plugin.check(ok, _ctx())
+    plugin.check(LearningOptions(magnitude_mm=(0.2, 5.0)), _ctx(limits={}))  # no position limit
+    with pytest.raises(PluginError, match="learning needs the role 'icp'"):
+        plugin.check(ok, _ctx(roles={}))
+    with pytest.raises(ValueError, match=r"^learning.magnitude_mm: upper bound 2.7 mm breaks "
+                                         r"the position limit 2.6 mm$"):
+        plugin.check(LearningOptions(magnitude_mm=(0.2, 2.7)), _ctx())
+
+
+def test_attach_checks_the_controller_and_its_baseline():
+    plugin = GPUCBPlugin()
+
+    class Plain:  # steps, but cannot be driven
+        measurements, actuators, log_channels = ["A.x"], ["A.u"], []
+
+    with pytest.raises(ValueError, match=r"^learning: needs a controller that supports "
+                                         r"learning \(offset_free_mpc\)$"):
+        plugin.attach(Plain(), LearningOptions(), _ctx())
+    high = LearningOptions(magnitude_mm=(0.2, 2.2))
+    plugin.check(high, _ctx())  # any baseline up to 0.4 mm would allow it ...
+    with pytest.raises(ValueError, match="upper bound 2.2 mm breaks the position limit"):
+        plugin.attach(FakeTracking(), high, _ctx())  # ... the controller's 0.63 mm does not
+    ctrl = plugin.attach(FakeTracking(), LearningOptions(), _ctx(roles={"icp": "Skull.p"}))
+    assert isinstance(ctrl, LearningController) and ctrl.measurements[-1] == "Skull.p"
+
+
+@pytest.mark.parametrize("section, message", [
+    ({"delay_s": [0.2, 0.1]}, "m.yaml: learning: delay_s: lower bound 0.2"),
+    ({"iterations": 2.5}, "m.yaml: learning.iterations: "),
+    ({"learner": "nope"}, "m.yaml: learning.learner: no learner named 'nope'"),
+    ({"magnitude_mm": [0.2, 2.7]}, "m.yaml: learning.magnitude_mm: upper bound 2.7 mm"),
+])
+def test_scenario_errors_name_the_field(section, message):
+    loaded = load_scenario(SCENARIO_DIR / "modulation_90bpm.yaml")
+    raw = dict(loaded.raw, learning=dict(loaded.raw["learning"], **section))
+    with pytest.raises(ScenarioError, match=f"^{message}"):
+        parse_scenario(raw, "m.yaml", loaded.base_dir)
+
+
+def test_the_baseline_check_runs_when_the_controller_is_built():
+    """2.2 mm fits below 2.6 mm from a low baseline, so the scenario loads; the tracking
+    controller's 0.63 mm baseline then refuses it, before any FMU is loaded."""
+    loaded = load_scenario(SCENARIO_DIR / "modulation_90bpm.yaml")
+    raw = dict(loaded.raw, learning=dict(loaded.raw["learning"], magnitude_mm=[0.2, 2.2]))
+    with pytest.raises(ScenarioError, match="learning.magnitude_mm: upper bound 2.2 mm breaks"):
+        make_controller(parse_scenario(raw, "m.yaml", loaded.base_dir))
+
+
+class ListLearner:
+    """A third party's learner: tries the thetas it is given, in order."""
+
+    def __init__(self, thetas):
+        self.thetas, self.told = list(thetas), []
+
+    def ask(self, context):
+        assert context["rr_s"] == pytest.approx(1.0)
+        return list(self.thetas[len(self.told)])
+
+    def tell(self, theta, context, J, info):
+        self.told.append((theta, J, dict(info)))
+
+    def state(self):
+        return {"told": len(self.told)}
+
+
+THETAS = [(0.0, 0.4), (0.08, 0.83), (0.15, 1.1)]
+
+
+class ListPlugin(EpisodicLearnerPlugin):
+    def make_learner(self, options, seed):
+        return ListLearner(THETAS)
+
+
+def test_a_third_party_learner_runs_in_the_same_loop(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(plugins._extra[plugins.LEARNERS], "listed", ListPlugin)
+    monkeypatch.setenv("ICPWB_QUIET", "1")  # not read: printing is the caller's `say`
+    plugin, lines = plugins.load(plugins.LEARNERS, "listed"), []
+    options = LearningOptions(iterations=3, random_points=1, periods=2, baseline_periods=2,
+                              final_periods=2)
+    tracking = FakeTracking()
+    ctrl = plugin.attach(tracking, options, _ctx(say=lines.append))
+    with h5py.File(tmp_path / "run.h5", "w") as f:
+        ctrl.open_results(H5Sink(f))
+        ctrl.reset(None)
+        drive(ctrl, tracking)
+        assert ctrl.finished and len(lines) == 5  # baseline, 3 iterations, final
+        it = read_table(f, IterationRow)
+        assert list(zip(it.delay_s, it.magnitude_mm)) == THETAS
+        assert read_posterior(f) is None  # this learner has no posterior to show
+    told = ctrl.learner.told
+    assert [t for t, _, _ in told] == [list(x) for x in THETAS]
+    best = max(told, key=lambda x: x[1])
+    assert best[0] == list(THETAS[1])  # the doubling point wins
+    assert best[2]["amplification"] == pytest.approx(2.0, abs=0.05) and best[2]["settled"] == 1
+    assert ctrl.summary()["learner"] == {"told": 3}
+    assert capsys.readouterr().err == ""
