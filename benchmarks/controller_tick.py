@@ -59,7 +59,7 @@ from scipy.linalg import expm
 from control.mpc import CondensedMPC, Limits
 from control.observer import DisturbanceModel, Observer
 from control.reference import PulseShape
-from control.sysid import IdentifiedModel
+from control.model import IdentifiedModel
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_MODEL = ROOT / "scenarios" / "motor_model.json"

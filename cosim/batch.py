@@ -166,7 +166,8 @@ class _StopOnSignals:
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
-                self.previous[sig] = signal.signal(sig, lambda s, f: self.stop.set(s))
+                if signal.getsignal(sig) is not signal.SIG_IGN:
+                    self.previous[sig] = signal.signal(sig, lambda s, f: self.stop.set(s))
         return self
 
     def __exit__(self, *exc):

@@ -49,7 +49,16 @@ def _say(text: str) -> None:
     tqdm.write(text, file=sys.stderr)
 
 
+def _nan_for_null(d):
+    """summary.json stores non-finite values as null; print them as nan."""
+    if isinstance(d, dict):
+        return {k: (float("nan") if v is None and k not in ("error", "run_file") else _nan_for_null(v))
+                for k, v in d.items()}
+    return d
+
+
 def print_summary(s: dict) -> None:
+    s = _nan_for_null(s)
     cv = s.get("constraint_violations") or {}
     timing = s.get("controller_timing_us") or {}
     icp = s.get("icp") or {}
@@ -74,7 +83,7 @@ def print_summary(s: dict) -> None:
     if timing.get("n"):
         print(f"  controller tick: p50 {timing['p50']:.1f} us, p99 {timing['p99']:.1f} us, "
               f"max {timing['max']:.1f} us")
-    print("  constraint violations: " + ", ".join(f"{k} {'n/a' if v is None else v}"
+    print("  constraint violations: " + ", ".join(f"{k} {'n/a' if v != v else v}"
                                                   for k, v in cv.items()))
     print(f"  run file: {s.get('run_file')}")
 

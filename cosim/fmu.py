@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import math
 import shutil
 import zipfile
 from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
@@ -111,8 +112,15 @@ def _typed(v: "VarInfo", value) -> tuple[str, object] | str:
         return ("Boolean", value) if isinstance(value, bool) else "Boolean variable needs true or false"
     if v.type == "String":
         return ("String", value) if isinstance(value, str) else "String variable needs text"
+    if isinstance(value, str):  # YAML 1.1 reads 1.0e7 (no exponent sign) as text
+        try:
+            value = float(value)
+        except ValueError:
+            return f"{v.type} variable needs a number"
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         return f"{v.type} variable needs a number"
+    if not math.isfinite(value):
+        return f"{v.type} variable needs a finite number"
     return "Real", float(value)
 
 

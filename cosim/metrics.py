@@ -53,11 +53,11 @@ def summarise(f, roles: dict[str, str], limits: dict, references: dict[str, str]
     out["constraint_violations"] = violations
     icp = {}
     icp_ch, ecg_ch = roles.get("icp"), roles.get("ecg")
-    if icp_ch in traces:
+    if icp_ch is not None and icp_ch in traces:
         p = traces[icp_ch][:n]
         icp = {"channel": icp_ch, "mean_mmHg": float(p.mean()), "min_mmHg": float(p.min()),
                "max_mmHg": float(p.max())}
-        if ecg_ch in traces:
+        if ecg_ch is not None and ecg_ch in traces:
             table = per_beat(time, p, r_peaks(time, traces[ecg_ch][:n]))
             if table["amp"].size:
                 icp["beats"] = int(table["amp"].size)
@@ -75,7 +75,7 @@ def tracking_block(f, roles: dict[str, str], references: dict[str, str]) -> dict
     definitions, true position)."""
     ctl, tr = f["controller"], f["traces"]
     order = sorted(references, key=lambda r: r != "position")
-    role = next((r for r in order if references[r] in ctl and roles.get(r) in tr), None)
+    role = next((r for r in order if references[r] in ctl and roles.get(r, "") in tr), None)
     if role is None or "time" not in ctl:
         return {}
     act = roles[role]
@@ -95,7 +95,7 @@ def beat_table(f, roles: dict[str, str]) -> dict[str, np.ndarray] | None:
     """Per-beat ICP table of a run file, from its recorded ECG and ICP roles."""
     traces = f["traces"]
     icp_ch, ecg_ch = roles.get("icp"), roles.get("ecg")
-    if icp_ch not in traces or ecg_ch not in traces:
+    if icp_ch is None or ecg_ch is None or icp_ch not in traces or ecg_ch not in traces:
         return None
     n = min(traces[c].shape[0] for c in ("time", icp_ch, ecg_ch))
     time = traces["time"][:n]

@@ -156,6 +156,9 @@ class ResultSink(Protocol):
     def scalars(self, path: str, names: list[tuple[str, str]]) -> Any:
         """Named float values under `path`, NaN until `set(name, value)` writes one."""
 
+    def array(self, path: str, row_shape: tuple[int, ...], unit: str) -> Any:
+        """Float arrays of shape `row_shape` under `path`; `append(array)` adds one."""
+
 
 class _Adapted(Controller):
     """A controller that does not derive from `Controller` (type: python), given the

@@ -10,7 +10,7 @@ import numpy as np
 from . import plugins
 from .figures import pyplot, save_figure
 from .metrics import beat_table
-from .recorder import open_run
+from .recorder import open_run, run_info
 
 
 def _json_attr(f, name: str) -> dict:
@@ -45,7 +45,7 @@ def traces_figure(f, out: Path) -> list[Path]:
         ax.set_ylabel(f"{name}\n[{unit}]", fontsize=8)
         ax.grid(alpha=0.3)
     axes[-1, 0].set_xlabel("time [s]")
-    fig.suptitle(f"{f.attrs.get('scenario_name', '')}: {f.attrs.get('status', '')}")
+    fig.suptitle(f"{f.attrs.get('scenario_name', '')}: {run_info(f).get('status', '')}")
     return save_figure(fig, out, "traces")
 
 

@@ -103,10 +103,13 @@ def make_controller(loaded: Loaded, say=None) -> Controller | None:
     try:
         ctrl = sec.controller.build(sec.options, sec.reference,
                                     ControllerIO(spec.measurements, spec.actuator), ctx)
-        if sec.learner is not None:
-            ctrl = sec.learner.attach(ctrl, sec.learning, ctx)
     except (TypeError, ValueError, OSError, PluginError) as exc:
         raise ScenarioError(f"{loaded.source}: controller: {exc}".splitlines()[0]) from None
+    if sec.learner is not None:
+        try:  # the learner's messages name their own field (learning.magnitude_mm: ...)
+            ctrl = sec.learner.attach(ctrl, sec.learning, ctx)
+        except (TypeError, ValueError, OSError, PluginError) as exc:
+            raise ScenarioError(f"{loaded.source}: {exc}".splitlines()[0]) from None
     return as_controller(ctrl, f"controller '{spec.type}'")
 
 

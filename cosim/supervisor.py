@@ -1,28 +1,34 @@
 """Supervised runs: the simulation runs in a child process; the parent always ends the record.
 
 A foreign FMU can take its host process down (a segfault, `abort()`, `exit()`) or never
-return from `fmi2DoStep`. So `run_supervised` runs `cosim.runner.run_scenario` in a fresh
-Python process and watches it from here through a heartbeat of four shared float64s
-(simulated time of the step in progress, what runs: the FMU's index / -1 controller /
--2 anything else, completed steps, phase: 0 setup, 1 stepping, 2 finishing):
+return from `fmi2DoStep`. So `run_supervised` runs `cosim.runner.run_scenario` in a child
+process and watches it through a heartbeat of four shared float64s: the simulated time
+of the step in progress, what runs (the FMU's index in plant.fmus order, -1 the
+controller, -2 anything else), the number of completed steps, the phase (0 setup,
+1 stepping, 2 finishing).
 
-- The child returns its summary (or its RunFailed) through a pipe; then nothing changes.
-- A child killed by a signal ends the run `failed`, e.g. ``Crashy: FMU crashed (SIGSEGV)
-  in doStep at t=1.50 s``. The parent marks the run file's /status (the file is never
-  rewritten: the status dataset's 16 bytes are patched in place when the file cannot be
-  reopened, so every flushed sample stays) and writes a strict-JSON summary.json.
-- A watchdog: when an FMU call or a controller tick has not returned for `watchdog_s`
-  wall seconds (`plant.watchdog_s`, default 60), the child is killed and the run is
-  `failed`: ``watchdog: Crashy (doStep) did not return within 60 s at t=0.50 s``.
-- SIGINT and SIGTERM (or a `stop` request from another thread) are forwarded to the
-  child, which stops cleanly and records `interrupted` itself; a child that has not
-  stopped within `grace_s` is killed, and the run is still recorded `interrupted`.
-- No orphans: the child is its own session (a terminal's Ctrl-C reaches the parent
-  only, which forwards it), asks the kernel to SIGKILL it when the parent dies
-  (PR_SET_PDEATHSIG), and its whole process group is killed when supervision ends.
+- The child sends its summary (or its RunFailed) back through a pipe; nothing changes.
+- A child killed by a signal ends the run `failed`, for example ``Crashy: FMU crashed
+  (SIGSEGV) in doStep at t=1.50 s``, with a strict-JSON summary.json written here. The
+  run file is never reopened for writing (HDF5 refuses a file whose SWMR writer died):
+  the bytes of its fixed-size /run_end and /status datasets are overwritten in place,
+  which touches no metadata, so every flushed sample stays readable.
+- A watchdog: an FMU call or a controller tick that has not returned after
+  `watchdog_s` wall seconds (`plant.watchdog_s`, default 60) gets the child killed and
+  the run `failed`: ``watchdog: Crashy (doStep) did not return within 60 s at t=0.50 s``.
+- SIGINT and SIGTERM (in the main thread), or a `StopRequest` from another thread, are
+  forwarded to the child, which stops cleanly and records `interrupted` itself; a child
+  that has not stopped within `grace_s` (5 s) is killed and recorded `interrupted`.
+- No orphans: the child leads its own session (a terminal's Ctrl-C reaches the
+  supervisor only, which forwards it), the kernel SIGKILLs it when its parent dies
+  (PR_SET_PDEATHSIG), and its process group is killed when supervision ends.
 
-Post-mortem work on a dead child's file (marking it, summarising what it holds) runs in
-a second short-lived process with a timeout, so that a damaged file cannot hang us.
+Children are forked by a multiprocessing forkserver that has the workbench preloaded
+(started with the first supervised run of a process; a child then costs milliseconds).
+Inside daemonic processes (Dask's nanny workers may not have multiprocessing children)
+each child is a fresh interpreter instead (about a second more per run). Post-mortem
+work on a dead child's file runs in another child with a timeout, so that a damaged
+file cannot hang the supervisor.
 """
 from __future__ import annotations
 
@@ -33,9 +39,7 @@ import mmap
 import numbers
 import os
 import pickle
-import select
 import signal
-import struct
 import subprocess
 import sys
 import tempfile
@@ -56,10 +60,9 @@ POLL_S = 0.05
 EXIT_INTERRUPTED = 130
 
 _HB_BYTES = 4 * 8
-_FRAME = struct.Struct("<I")
 _BOOT = ("import pickle, sys; payload = pickle.load(sys.stdin.buffer); "
          "sys.path[:] = payload['sys_path']; "
-         "from cosim.supervisor import _child; _child(payload)")
+         "from cosim.supervisor import _boot; _boot(payload)")
 
 
 class StopRequest:
@@ -219,8 +222,13 @@ def mark_run_file(path: Path, status: str, error: str | None, extra: dict | None
 
 
 # ------------------------------------------------------------------ child side
-def _die_with_parent(parent_pid: int) -> None:
-    """SIGKILL this process when the parent (thread) that started it goes away."""
+def _detach(parent_pid: int) -> None:
+    """Own session (a terminal's Ctrl-C reaches the supervisor only), and SIGKILL when
+    the parent goes away (the forkserver, which exits with the supervisor)."""
+    try:
+        os.setsid()
+    except OSError:  # already a session leader (the subprocess start does it)
+        pass
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
@@ -232,42 +240,65 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(EXIT_INTERRUPTED)
 
 
-class _Channel:
-    """Length-prefixed pickles from the child to the parent."""
+def _boot(payload: dict) -> None:
+    """Entry of a child started as a plain subprocess (see `_BOOT`)."""
+    from multiprocessing.connection import Connection
 
-    def __init__(self, fd: int):
-        self.fd = fd
-        self.lock = threading.Lock()
+    hb = None
+    if payload["hb_fd"] is not None:
+        import numpy as np
 
-    def send(self, message: tuple) -> None:
-        try:
-            data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-        except Exception:
-            data = pickle.dumps(json.loads(json.dumps(message, default=str)))
-        data = _FRAME.pack(len(data)) + data
-        with self.lock:
-            view = memoryview(data)
-            while view:
-                n = os.write(self.fd, view)
-                view = view[n:]
-
-
-def _child(payload: dict) -> None:
-    """The child process: one run_scenario, its outcome sent back, then os._exit."""
-    _die_with_parent(payload["parent_pid"])
-    channel = _Channel(payload["result_fd"])
+        hb = np.frombuffer(mmap.mmap(payload["hb_fd"], _HB_BYTES), dtype=np.float64)
+        os.close(payload["hb_fd"])
     os.set_inheritable(payload["result_fd"], False)  # not for the FMUs' own children
+    _child(payload, Connection(payload["result_fd"], readable=False), hb, os.getppid())
+
+
+def _forked(payload: dict, conn, hb_raw, parent_pid: int) -> None:
+    """Entry of a child forked by the forkserver."""
+    import gc
+    from multiprocessing import forkserver
+
+    gc.freeze()  # the preloaded modules' objects: a full collection skips them (no COW faults)
+
+    # Every forkserver child inherits the write end of the pipe whose EOF tells the
+    # server that the supervisor is gone; a hung child holding it would keep the server,
+    # and so itself (PR_SET_PDEATHSIG), alive after the supervisor died.
+    alive = getattr(forkserver._forkserver, "_forkserver_alive_fd", None)
+    if alive is not None:
+        try:
+            os.close(alive)
+        except OSError:
+            pass
+        forkserver._forkserver._forkserver_alive_fd = None
+    hb = None
+    if hb_raw is not None:
+        import numpy as np
+
+        hb = np.frombuffer(hb_raw, dtype=np.float64)
+    _child(payload, conn, hb, parent_pid)
+
+
+def _child(payload: dict, conn, hb, parent_pid: int) -> None:
+    """The child process: one job, its outcome sent back, then os._exit."""
+    _detach(parent_pid)
+    sys.path[:] = payload["sys_path"]
+    if os.environ != payload["env"]:  # a forkserver child has the server's environment
+        os.environ.clear()
+        os.environ.update(payload["env"])
+    if payload["cwd"] and os.getcwd() != payload["cwd"]:
+        os.chdir(payload["cwd"])
     code = 0
     try:
         if payload["mode"] == "run":
-            _child_run(payload, channel)
+            _child_run(payload, conn, hb)
         else:
-            _child_post_mortem(payload, channel)
+            _child_post_mortem(payload, conn)
     except BaseException as exc:  # noqa: BLE001 - everything goes back to the parent
         code = 1
         try:
-            channel.send(("error", type(exc).__name__, f"{type(exc).__name__}: {exc}".splitlines()[0]
-                          if str(exc) else type(exc).__name__))
+            text = f"{type(exc).__name__}: {exc}".splitlines()[0] if str(exc) else type(exc).__name__
+            conn.send(("error", type(exc).__name__, text))
         except Exception:
             pass
     for stream in (sys.stdout, sys.stderr):
@@ -278,14 +309,16 @@ def _child(payload: dict) -> None:
     os._exit(code)  # no interpreter teardown: FMU libraries may crash on unload
 
 
-def _child_run(payload: dict, channel: _Channel) -> None:
+def _send(conn, message: tuple) -> None:
+    try:
+        conn.send(message)
+    except (pickle.PicklingError, TypeError, AttributeError):
+        conn.send(json.loads(json.dumps(message, default=str)))
+
+
+def _child_run(payload: dict, conn, hb) -> None:
     import inspect
 
-    import numpy as np
-
-    hb_map = mmap.mmap(payload["hb_fd"], _HB_BYTES)
-    os.close(payload["hb_fd"])
-    hb = np.frombuffer(hb_map, dtype=np.float64)
     hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 0.0
 
     from .runner import RunFailed, run_scenario
@@ -304,16 +337,16 @@ def _child_run(payload: dict, channel: _Channel) -> None:
 
         kwargs["progress"] = beat
     if payload["say"] and "say" in params:
-        kwargs["say"] = lambda text: channel.send(("say", str(text)))
+        kwargs["say"] = lambda text: conn.send(("say", str(text)))
     out_dir = Path(payload["out_dir"]) if payload["out_dir"] else None
     try:
         summary = run_scenario(loaded, out_dir, **kwargs)
-        channel.send(("ok", summary))
+        _send(conn, ("ok", summary))
     except RunFailed as exc:
-        channel.send(("failed", str(exc), exc.status, exc.summary))
+        _send(conn, ("failed", str(exc), exc.status, exc.summary))
 
 
-def _child_post_mortem(payload: dict, channel: _Channel) -> None:
+def _child_post_mortem(payload: dict, conn) -> None:
     """Mark a dead run's file and summarise what it holds."""
     h5 = Path(payload["h5"])
     marked = mark_run_file(h5, payload["status"], payload["error"],
@@ -324,7 +357,7 @@ def _child_post_mortem(payload: dict, channel: _Channel) -> None:
             results = _summarise_file(payload, h5)
         except Exception as exc:
             results["summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
-    channel.send(("ok", {"marked": marked, "results": results}))
+    _send(conn, ("ok", {"marked": marked, "results": results}))
 
 
 def _summarise_file(payload: dict, h5: Path) -> dict:
@@ -352,84 +385,165 @@ def _summarise_file(payload: dict, h5: Path) -> dict:
 
 
 # ------------------------------------------------------------------ parent side
+# What a run imports, loaded once in the forkserver (never "__main__": a user script stays unrun).
+_PRELOAD = ["cosim.supervisor", "cosim.runner", "cosim.plant", "models_fmu.build", "fmpy.fmi2"]
+_context_lock = threading.Lock()
+_context = None
+
+
+def start_method() -> str:
+    """'forkserver' (a server process with the workbench preloaded forks each child in
+    milliseconds) or 'subprocess' (a fresh interpreter per child: inside daemonic
+    processes such as Dask's nanny workers, which may not have multiprocessing children,
+    and where fork is unavailable). ICPWB_SUPERVISOR_START forces one."""
+    import multiprocessing as mp
+
+    forced = os.environ.get("ICPWB_SUPERVISOR_START")
+    if forced in ("forkserver", "subprocess"):
+        return forced
+    if "forkserver" not in mp.get_all_start_methods() or mp.current_process().daemon:
+        return "subprocess"
+    return "forkserver"
+
+
+def _forkserver():
+    global _context
+    with _context_lock:
+        if _context is None:
+            import multiprocessing as mp
+
+            from multiprocessing import spawn
+
+            ctx = mp.get_context("forkserver")
+            ctx.set_forkserver_preload(_PRELOAD)
+            if not getattr(spawn.get_preparation_data, "icpwb", False):
+                original = spawn.get_preparation_data
+
+                def preparation_data(name):
+                    """Our children need nothing of the parent's __main__: they do not
+                    re-import it (a script without a main guard would run again)."""
+                    data = original(name)
+                    if name.startswith("icpwb-"):
+                        data.pop("init_main_from_path", None)
+                        data.pop("init_main_from_name", None)
+                    return data
+
+                preparation_data.icpwb = True
+                spawn.get_preparation_data = preparation_data
+            _context = ctx
+        return _context
+
+
 class _Child:
-    """One child process started with the boot line, its result pipe and heartbeat."""
+    """One child process: its result connection, its heartbeat, its exit status."""
 
     def __init__(self, payload: dict, env: dict | None, with_heartbeat: bool):
-        self.hb_fd = None
-        self.hb_map = None
-        if with_heartbeat:
-            if hasattr(os, "memfd_create"):
-                self.hb_fd = os.memfd_create("icpwb-heartbeat", 0)
-            else:
-                tmp = tempfile.TemporaryFile()
-                self.hb_fd = os.dup(tmp.fileno())
-                tmp.close()
-            os.ftruncate(self.hb_fd, _HB_BYTES)
-            self.hb_map = mmap.mmap(self.hb_fd, _HB_BYTES)
-            struct.pack_into("4d", self.hb_map, 0, 0.0, HB_OTHER, 0.0, 0.0)
-        r, w = os.pipe()
-        self.rfd = r
-        os.set_blocking(r, False)
-        payload = dict(payload, parent_pid=os.getpid(), result_fd=w, hb_fd=self.hb_fd,
-                       sys_path=list(sys.path))
-        fds = (w,) + ((self.hb_fd,) if self.hb_fd is not None else ())
-        try:
-            self.proc = subprocess.Popen([sys.executable, "-c", _BOOT], stdin=subprocess.PIPE,
-                                         pass_fds=fds, start_new_session=True,
-                                         env=dict(os.environ, **(env or {})))
-        finally:
-            os.close(w)
-        self.pid = self.proc.pid
-        self.buffer = b""
+        payload = dict(payload, env=dict(os.environ, **(env or {})), sys_path=list(sys.path),
+                       cwd=os.getcwd())
+        self.hb_view = None
+        self.hb_keep = None  # the shared memory behind hb_view
+        self.proc = None
+        self.popen = None
+        self.conn = None
+        self.returncode = None
         self.messages: list[tuple] = []
         self.eof = False
+        if start_method() == "forkserver":
+            self._start_forked(payload, with_heartbeat)
+        else:
+            self._start_subprocess(payload, with_heartbeat)
+
+    def _start_forked(self, payload: dict, with_heartbeat: bool) -> None:
+        import numpy as np
+
+        ctx = _forkserver()
+        raw = None
+        if with_heartbeat:
+            raw = ctx.RawArray("d", 4)
+            self.hb_keep, self.hb_view = raw, np.frombuffer(raw, dtype=np.float64)
+            self.hb_view[:] = (0.0, HB_OTHER, 0.0, 0.0)
+        self.conn, w = ctx.Pipe(duplex=False)
+        self.proc = ctx.Process(target=_forked_entry, args=(payload, w, raw),
+                                name=f"icpwb-{payload['mode']}", daemon=False)
         try:
-            self.proc.stdin.write(pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
-            self.proc.stdin.close()
-        except (BrokenPipeError, OSError):
+            self.proc.start()
+        finally:
+            w.close()
+        self.pid = self.proc.pid
+
+    def _start_subprocess(self, payload: dict, with_heartbeat: bool) -> None:
+        from multiprocessing.connection import Connection
+
+        import numpy as np
+
+        hb_fd = None
+        if with_heartbeat:
+            if hasattr(os, "memfd_create"):
+                hb_fd = os.memfd_create("icpwb-heartbeat", 0)
+            else:
+                with tempfile.TemporaryFile() as tmp:
+                    hb_fd = os.dup(tmp.fileno())
+            os.ftruncate(hb_fd, _HB_BYTES)
+            self.hb_keep = mmap.mmap(hb_fd, _HB_BYTES)
+            self.hb_view = np.frombuffer(self.hb_keep, dtype=np.float64)
+            self.hb_view[:] = (0.0, HB_OTHER, 0.0, 0.0)
+        r, w = os.pipe()
+        self.conn = Connection(r, writable=False)
+        payload = dict(payload, result_fd=w, hb_fd=hb_fd)
+        fds = (w,) + ((hb_fd,) if hb_fd is not None else ())
+        try:
+            self.popen = subprocess.Popen([sys.executable, "-c", _BOOT], stdin=subprocess.PIPE,
+                                          pass_fds=fds, start_new_session=True,
+                                          env=payload["env"])
+        finally:
+            os.close(w)
+            if hb_fd is not None:
+                os.close(hb_fd)
+        self.pid = self.popen.pid
+        try:
+            self.popen.stdin.write(pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
+            self.popen.stdin.close()
+        except OSError:
             pass  # the child died at once: its exit status tells
 
     def heartbeat(self) -> tuple[float, float, float, float]:
-        if self.hb_map is None:
+        if self.hb_view is None:
             return (0.0, HB_OTHER, 0.0, 0.0)
-        return struct.unpack_from("4d", self.hb_map, 0)
+        return tuple(float(x) for x in self.hb_view)
 
     def read(self, timeout: float) -> None:
-        """Wait up to `timeout` for data from the child and parse complete frames."""
-        if self.eof:
+        """Wait up to `timeout` for messages from the child (or for its exit)."""
+        from multiprocessing.connection import wait
+
+        waitables = [] if self.eof else [self.conn]
+        if self.proc is not None:
+            waitables.append(self.proc.sentinel)
+        if waitables:
+            wait(waitables, timeout)
+        else:
             time.sleep(timeout)
-            return
-        ready, _, _ = select.select([self.rfd], [], [], timeout)
-        if not ready:
-            return
-        while True:
+        while not self.eof:
             try:
-                chunk = os.read(self.rfd, 1 << 16)
-            except BlockingIOError:
-                break
-            if not chunk:
+                if not self.conn.poll():
+                    break
+                self.messages.append(self.conn.recv())
+            except (EOFError, OSError):
                 self.eof = True
-                break
-            self.buffer += chunk
-        while len(self.buffer) >= _FRAME.size:
-            (n,) = _FRAME.unpack_from(self.buffer)
-            if len(self.buffer) < _FRAME.size + n:
-                break
-            data = self.buffer[_FRAME.size:_FRAME.size + n]
-            self.buffer = self.buffer[_FRAME.size + n:]
-            try:
-                self.messages.append(pickle.loads(data))
-            except Exception as exc:
-                self.messages.append(("error", "UnpicklingError", f"bad message from the run: {exc}"))
+            except Exception as exc:  # a message that cannot be unpickled
+                self.messages.append(("error", type(exc).__name__, f"bad message from the run: {exc}"))
 
     def exited(self) -> bool:
-        """True once the child has exited (it is not reaped yet: its pid stays ours)."""
-        try:
-            info = os.waitid(os.P_PID, self.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT)
-        except ChildProcessError:
+        """True once the child has exited."""
+        if self.returncode is not None:
             return True
-        return info is not None and info.si_pid == self.pid
+        if self.proc is not None:
+            code = self.proc.exitcode
+        else:
+            code = self.popen.poll()
+        if code is None:
+            return False
+        self.returncode = code
+        return True
 
     def send_signal(self, signum: int) -> None:
         if not self.exited():
@@ -439,38 +553,59 @@ class _Child:
                 pass
 
     def kill_group(self) -> None:
-        """SIGKILL the child's whole process group (it leads its own session)."""
+        """SIGKILL the child and whatever it started (it leads its own process group)."""
         try:
+            os.killpg(self.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):  # not yet its own group
+            try:
+                os.kill(self.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+    def _wait(self, timeout: float | None) -> bool:
+        try:
+            if self.proc is not None:
+                self.proc.join(timeout)
+            else:
+                self.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            pass
+        return self.exited()
+
+    def finish(self, timeout: float = 10.0, drain_s: float = 1.0) -> int:
+        """Wait for the child's exit (killing it after `timeout`), kill what is left of
+        its process group, read the rest of its messages; returns its exit code."""
+        if not self._wait(timeout):
+            self.kill_group()
+            self._wait(None)
+        try:  # grandchildren an FMU may have started
             os.killpg(self.pid, signal.SIGKILL)
         except (ProcessLookupError, PermissionError):
             pass
-
-    def finish(self, drain_s: float = 1.0) -> int:
-        """Kill what is left of the group, reap the child, read the rest of the pipe."""
-        self.kill_group()
-        code = self.proc.wait()
         deadline = time.monotonic() + drain_s
         while not self.eof and time.monotonic() < deadline:
             self.read(0.05)
-        return code
+            if not self.conn.poll():
+                break
+        return self.returncode
 
     def close(self) -> None:
-        if self.proc.returncode is None:
+        if not self.exited():
             self.kill_group()
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                pass
-        for fd in (self.rfd, self.hb_fd):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self.rfd = self.hb_fd = None
-        if self.hb_map is not None:
-            self.hb_map.close()
-            self.hb_map = None
+            self._wait(10)
+        if self.conn is not None:
+            self.conn.close()
+            self.conn = None
+        if self.proc is not None and self.proc.exitcode is not None:
+            self.proc.close()
+        self.hb_view = None
+        if isinstance(self.hb_keep, mmap.mmap):
+            self.hb_keep.close()
+        self.hb_keep = None
+
+
+def _forked_entry(payload: dict, conn, hb_raw) -> None:
+    _forked(payload, conn, hb_raw, os.getppid())
 
 
 class _Signals:
@@ -483,6 +618,8 @@ class _Signals:
     def __enter__(self) -> "_Signals":
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(sig) is signal.SIG_IGN:
+                    continue  # e.g. Ctrl-C of a background job: stays ignored
                 try:
                     self.previous[sig] = signal.signal(sig, lambda s, f: self.stop.set(s))
                 except (ValueError, OSError):
@@ -528,6 +665,15 @@ def _watchdog_message(hb, names: list[str], watchdog_s: float) -> str:
     who, call = _who(hb, names)
     return (f"watchdog: {who or 'the run'} ({call}) did not return within {watchdog_s:g} s "
             f"at t={fmt_time(hb[HB_TIME])} s")
+
+
+def _call(callback, value) -> None:
+    """A progress bar or a printer that fails must not take the run with it."""
+    if callback is not None:
+        try:
+            callback(value)
+        except Exception:
+            pass
 
 
 def _stop_reason(signum: int) -> str:
@@ -577,9 +723,9 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
             while True:
                 child.read(POLL_S)
                 for msg in child.messages:
-                    if msg[0] == "say" and say is not None:
-                        say(msg[1])
-                    elif msg[0] != "say":
+                    if msg[0] == "say":
+                        _call(say, msg[1])
+                    else:
                         outcome = msg
                 child.messages.clear()
                 hb = child.heartbeat()
@@ -588,7 +734,7 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
                 now = time.monotonic()
                 if progress is not None and hb[HB_TIME] > last_t and hb[HB_PHASE] >= 1.0:
                     last_t = hb[HB_TIME]
-                    progress(last_t)
+                    _call(progress, last_t)
                 # ---- stop requests: ours (signals) and the caller's
                 if now >= next_stop_check:
                     next_stop_check = now + 0.2
@@ -622,9 +768,9 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
                     break
             code = child.finish()
             for msg in child.messages:
-                if msg[0] == "say" and say is not None:
-                    say(msg[1])
-                elif msg[0] != "say" and outcome is None:
+                if msg[0] == "say":
+                    _call(say, msg[1])
+                elif outcome is None:
                     outcome = msg
             hb = child.heartbeat()
         finally:
@@ -635,8 +781,8 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
     if outcome is not None and outcome[0] in ("ok", "failed"):
         if outcome[0] == "ok":
             summary = outcome[1]
-            if progress is not None and summary.get("sim_time_s", 0) > last_t:
-                progress(summary["sim_time_s"])
+            if progress is not None and (summary.get("sim_time_s") or 0) > last_t:
+                _call(progress, summary["sim_time_s"])
             return summary
         raise RunFailed(outcome[1], outcome[2], outcome[3])
 
@@ -690,6 +836,8 @@ def _post_mortem(loaded, h5: Path, status: str, error: str, wall: float, env) ->
         while not child.messages and not child.exited() and time.monotonic() < deadline:
             child.read(POLL_S)
         timed_out = not child.messages and not child.exited()
+        if timed_out:
+            child.kill_group()
         child.finish()
         if timed_out:
             return {"marked": f"not marked: reading the file took over {POST_MORTEM_TIMEOUT_S:g} s",

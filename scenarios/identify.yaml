@@ -1,6 +1,6 @@
 # System identification run (`icpwb identify`): the motor pushes the balloon while a
 # gentle PID holds the piston at slowly stepped levels (0.63..1.8 mm, baseline included) and a PRBS current
-# of +-0.4 A is added. The controller sees the noisy position only. control.sysid fits
+# of +-0.4 A is added. The controller sees the noisy position only. control.identify fits
 # the (position, velocity; current) model of the MPC to /controller/measured.Motor.position
 # and /controller/command.Motor.current of this run.
 name: identify

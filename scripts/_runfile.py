@@ -102,6 +102,21 @@ def run_seed(f: h5py.File) -> int | None:
     return None if seed is None else int(seed)
 
 
+def roles(f: h5py.File) -> dict[str, str]:
+    """role -> channel as the run recorded it (e.g. {"icp": "Phantom.icp"}); {} if none."""
+    import json
+
+    try:
+        return json.loads(f.attrs.get("roles", "{}"))
+    except (TypeError, ValueError):
+        return {}
+
+
+def channel(f: h5py.File, name: str) -> str:
+    """A channel name, or the channel bound to role `name` (so `icp` works on any plant)."""
+    return roles(f).get(name, name)
+
+
 def channels(f: h5py.File, group: str = "traces") -> list[str]:
     """Recorded channels of a group, without its time base."""
     return [name for name in f[group] if name != "time"] if group in f else []

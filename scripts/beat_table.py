@@ -18,7 +18,7 @@ import h5py
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _runfile import RunFileError, channels, open_run, read_trace  # noqa: E402
+from _runfile import RunFileError, channels, open_run, read_trace, roles  # noqa: E402
 
 
 def r_peaks(time: np.ndarray, ecg: np.ndarray, min_rr_s: float = 0.3,
@@ -61,11 +61,10 @@ def load_table(f: h5py.File) -> tuple[dict[str, np.ndarray], str]:
         n = min(beats[k].shape[0] for k in ("start_s", "mean", "amp"))
         return {k: beats[k][:n] for k in ("start_s", "mean", "amp")}, "/beats"
     names = channels(f)
-    icp = next((c for c in names if c.endswith(".icp")), None)
-    ecg = next((c for c in names if c.endswith(".ecg")), None)
-    if not (icp and ecg):
-        raise KeyError(f"no /beats table and no .icp/.ecg traces to compute one from "
-                       f"(recorded: {', '.join(names)})")
+    icp, ecg = roles(f).get("icp"), roles(f).get("ecg")
+    if icp not in names or ecg not in names:
+        raise KeyError(f"no /beats table and no recorded icp and ecg roles to compute one from "
+                       f"(roles: {roles(f) or 'none recorded'})")
     t, p, _ = read_trace(f, icp)
     te, e, _ = read_trace(f, ecg)
     n = min(t.size, te.size)

@@ -1,6 +1,6 @@
 """Overlay one channel of several run files and compare them with the first one.
 
-    python scripts/compare_runs.py RUN1.h5 RUN2.h5 [...] [--channel Phantom.icp] [--out compare.png]
+    python scripts/compare_runs.py RUN1.h5 RUN2.h5 [...] [--channel icp] [--out compare.png]
 
 Prints, per run: status, seed, mean/min/max of the channel, and the largest absolute
 difference to the first run on their common time base (the first run's samples inside
@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _runfile import RunFileError, open_run, read_trace, run_seed, run_status  # noqa: E402
+from _runfile import RunFileError, channel, open_run, read_trace, run_seed, run_status  # noqa: E402
 
 
 def difference(t_ref: np.ndarray, y_ref: np.ndarray, t: np.ndarray,
@@ -43,7 +43,8 @@ def fmt(x: float | None) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", type=Path, metavar="RUN.h5", help="two or more run files")
-    p.add_argument("--channel", default="Phantom.icp", help="channel under /traces (default: %(default)s)")
+    p.add_argument("--channel", default="icp",
+                   help="channel under /traces, or a role of the run (default: %(default)s)")
     p.add_argument("--out", type=Path, default=Path("compare.png"), help="output PNG (default: %(default)s)")
     args = p.parse_args(argv)
     if len(args.runs) < 2:
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     for path in args.runs:
         try:
             with open_run(path) as f:
-                data.append((path, run_status(f), run_seed(f), *read_trace(f, args.channel)))
+                data.append((path, run_status(f), run_seed(f), *read_trace(f, channel(f, args.channel))))
         except RunFileError as exc:  # its message names the file
             print(f"error: {exc}", file=sys.stderr)
             return 1

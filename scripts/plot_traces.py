@@ -1,6 +1,6 @@
 """Plot recorded traces of one run file, one panel per channel, units on the y labels.
 
-    python scripts/plot_traces.py RUN.h5 [--channels Phantom.icp Phantom.ecg] [--t0 2] [--t1 8]
+    python scripts/plot_traces.py RUN.h5 [--channels icp ecg] [--t0 2] [--t1 8]
                                          [--out traces.png]
 
 Channels are those under /traces (default: all of them). Without --out the figure is
@@ -19,13 +19,14 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _runfile import RunFileError, channels, open_run, read_trace, run_status  # noqa: E402
+from _runfile import RunFileError, channel, channels, open_run, read_trace, run_status  # noqa: E402
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("run", type=Path, help="run file (run.h5)")
-    p.add_argument("--channels", nargs="+", metavar="CH", help="channels to plot (default: all)")
+    p.add_argument("--channels", nargs="+", metavar="CH",
+                   help="channels or roles (icp, position, ...) to plot (default: all)")
     p.add_argument("--t0", type=float, help="start of the time window [s]")
     p.add_argument("--t1", type=float, help="end of the time window [s]")
     p.add_argument("--out", type=Path, help="output PNG (default: <run>_traces.png beside the run file)")
@@ -41,7 +42,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 1
     with f:
-        names = args.channels or channels(f)
+        names = [channel(f, c) for c in args.channels] if args.channels else channels(f)
         missing = [c for c in names if c not in channels(f)]
         if missing or not names:
             print(f"error: unknown channel(s) {', '.join(missing) or '(none recorded)'}; "

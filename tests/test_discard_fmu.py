@@ -29,7 +29,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmpy.validation import validate_fmu
 
 from cosim.fmu import FMUInstance, FMUStepError
-from cosim.recorder import open_run, run_status
+from cosim.recorder import open_run, run_info, run_status
 from cosim.runner import RunFailed, run_scenario
 from cosim.scenario import load_scenario_text
 
@@ -178,8 +178,8 @@ def test_discard_mid_run_fails_the_run_and_keeps_the_data(discard_fmu, tmp_path,
     assert "summary_error" not in summary
     assert run_status(run / "run.h5") == "failed"
     with open_run(run / "run.h5") as f:
-        assert f.attrs["status"] == "failed"
-        assert f.attrs["error"] == expected_error(t_fault)
+        assert run_info(f)["status"] == "failed"
+        assert run_info(f)["error"] == expected_error(t_fault)
         t = f["traces/time"][:]
         y = f["traces/Dummy.y"][:]
     # Every step before the fault is on disk: rows at 0, h, ..., t_discard (the state
@@ -209,5 +209,5 @@ def test_discard_through_the_cli_is_one_stderr_line_and_exit_1(discard_fmu, tmp_
     run = tmp_path / "out" / "discard_cli"
     assert json.loads((run / "summary.json").read_text())["status"] == "failed"
     with open_run(run / "run.h5") as f:
-        assert f.attrs["status"] == "failed"
+        assert run_info(f)["status"] == "failed"
         assert f["traces/time"][-1] == pytest.approx(T_DISCARD)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim.recorder import open_run, run_status
+from cosim.recorder import open_run, run_info, run_status
 from cosim.runner import RunFailed, run_scenario
 from wbtest_scenarios import PARKED, scenario, write
 
@@ -65,7 +65,7 @@ def test_fmu_failing_mid_run(fmu_dir, tmp_path):
     run = tmp_path / "fmufail"
     assert run_status(run / "run.h5") == "failed" and summary_of(run)["status"] == "failed"
     with open_run(run / "run.h5") as f:
-        assert f.attrs["status"] == "failed" and "non-finite" in f.attrs["error"]
+        assert run_info(f)["status"] == "failed" and "non-finite" in run_info(f)["error"]
         t = f["traces/time"][:]
         assert 0.8 < t[-1] < 0.9 and np.all(np.isfinite(f["traces/Balloon.volume"][:]))
 
@@ -80,7 +80,7 @@ def test_controller_raising(fmu_dir, tmp_path):
     with pytest.raises(RunFailed, match=r"controller raised at t=0\.5 s: RuntimeError: boom"):
         run_scenario(scenario(text, tmp_path, name="ctlfail"), tmp_path)
     with open_run(tmp_path / "ctlfail" / "run.h5") as f:
-        assert f.attrs["status"] == "failed"
+        assert run_info(f)["status"] == "failed"
         assert f["controller/time"][-1] == pytest.approx(0.49)  # ticks before the raise kept
 
 
@@ -97,7 +97,7 @@ def test_ctrl_c_and_sigterm(fmu_dir, tmp_path, sig, status, code):
     assert f"long: {status}" in err and len(err.strip().splitlines()) == 1
     assert summary_of(h5.parent)["status"] == status
     with open_run(h5) as f:
-        assert f.attrs["status"] == status
+        assert run_info(f)["status"] == status
         n = f["traces/time"].shape[0]
         assert n > 3000 and np.all(np.diff(f["traces/time"][:]) > 0)
 
@@ -112,7 +112,7 @@ def test_sigkill_loses_at_most_the_last_second(fmu_dir, tmp_path):
     time.sleep(0.2)
     # What the reader saw last before the kill is at most one flush block (1 s) behind.
     with open_run(h5) as f:
-        assert f["status"][0] == b"running" and f.attrs["status"] == "running"
+        assert f["status"][0] == b"running" and run_info(f)["status"] == "running"
         t = f["traces/time"][:]
         icp = f["traces/Phantom.icp"][:]
     # Channels are separate datasets: a kill between two of them leaves them one block apart.
@@ -137,7 +137,7 @@ def test_full_output_disk(fmu_dir, tmp_path):
     run = tmp_path / "out" / "full"
     assert summary_of(run)["status"] == "failed"
     with open_run(run / "run.h5") as f:  # everything written before the fault reads back
-        assert f.attrs["status"] == "failed" and "no space left" in f.attrs["error"]
+        assert run_info(f)["status"] == "failed" and "no space left" in run_info(f)["error"]
         t = f["traces/time"][:]
         assert t.size > 2000 and np.all(np.diff(t) > 0)
         assert f["traces/Phantom.icp"].shape == t.shape

@@ -10,7 +10,7 @@ from cosim.master import Master
 from cosim.plain import run_coupled
 from cosim.fmu import FMUInstance
 from cosim.baseline import PLANT
-from cosim.recorder import open_run
+from cosim.recorder import open_run, run_info
 from cosim.runner import RunFailed, run_scenario
 from wbtest_scenarios import PARKED, THREE_FMU, scenario
 
@@ -55,7 +55,7 @@ def test_same_seed_same_traces_other_seed_other_noise(fmu_dir, tmp_path):
 def test_run_file_records_provenance_and_units(fmu_dir, tmp_path):
     s = run_scenario(scenario(PARKED, tmp_path, name="prov", seed=3), tmp_path)
     with open_run(s["run_file"]) as f:
-        assert f.attrs["status"] == "complete" and f.attrs["seed"] == 3
+        assert run_info(f)["status"] == "complete" and f.attrs["seed"] == 3
         assert "Phantom.icp -> Balloon.icp" in f.attrs["scenario"]
         sha = json.loads(f.attrs["fmu_sha256"])
         assert set(sha) == {"Balloon", "Phantom"} and all(len(v) == 64 for v in sha.values())

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from cosim import recorder
-from cosim.recorder import RunFileError, open_run, run_info, run_status
+from cosim.recorder import open_run, run_info, run_status
 from cosim.runner import run_scenario
 from wbtest_scenarios import PARKED, scenario, write
 

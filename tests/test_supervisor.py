@@ -18,6 +18,7 @@ import pytest
 from cosim.recorder import open_run, run_info, run_status
 from cosim.runner import RunFailed, run_scenario
 from cosim.scenario import load_scenario_text
+from cosim import supervisor
 from cosim.supervisor import StopRequest, fmt_time, run_supervised
 from fault_fmus import (SUPERVISED, alive, build_faulty_fmu, faulty_scenario, kill_all, pids_in,
                         start, wait_until, write_scenario)
@@ -26,6 +27,15 @@ from fault_fmus import (SUPERVISED, alive, build_faulty_fmu, faulty_scenario, ki
 @pytest.fixture(scope="module")
 def faulty_fmu(tmp_path_factory) -> Path:
     return build_faulty_fmu(tmp_path_factory.mktemp("faulty_fmu"))
+
+
+@pytest.fixture(params=["forkserver", "subprocess"])
+def start_method(request, monkeypatch) -> str:
+    """Both ways a child starts: forked by the preloaded forkserver (the default), or a
+    fresh interpreter (inside daemonic processes such as Dask's nanny workers)."""
+    monkeypatch.setenv("ICPWB_SUPERVISOR_START", request.param)
+    assert supervisor.start_method() == request.param
+    return request.param
 
 
 def load(name: str, fmu: Path, base: Path, kind: str = "none", **kw):
@@ -48,7 +58,7 @@ def test_time_format():
     assert fmt_time(1.5) == "1.50" and fmt_time(0.851) == "0.851" and fmt_time(0.0) == "0.00"
 
 
-def test_a_supervised_run_records_what_a_direct_run_records(faulty_fmu, tmp_path):
+def test_a_supervised_run_records_what_a_direct_run_records(faulty_fmu, tmp_path, start_method):
     seen: list[float] = []
     supervised = run_supervised(load("same", faulty_fmu, tmp_path), tmp_path / "sup",
                                 progress=seen.append)
@@ -69,7 +79,8 @@ def test_a_supervised_run_records_what_a_direct_run_records(faulty_fmu, tmp_path
 @pytest.mark.parametrize("kind, death", [("segfault", "FMU crashed (SIGSEGV)"),
                                          ("abort", "FMU crashed (SIGABRT)"),
                                          ("exit", "FMU ended the run process (exit code 3)")])
-def test_a_crashing_fmu_fails_the_run_and_keeps_the_flushed_data(faulty_fmu, tmp_path, kind, death):
+def test_a_crashing_fmu_fails_the_run_and_keeps_the_flushed_data(faulty_fmu, tmp_path, kind, death,
+                                                                start_method):
     loaded = load(kind, faulty_fmu, tmp_path, kind, fault_time=1.5)
     with pytest.raises(RunFailed) as info:
         run_supervised(loaded, tmp_path)
@@ -96,7 +107,7 @@ def test_a_crashing_fmu_fails_the_run_and_keeps_the_flushed_data(faulty_fmu, tmp
     assert np.allclose(t["Good.y"], t["time"], atol=1e-9) and np.all(np.isfinite(t["Crashy.y"]))
 
 
-def test_the_watchdog_ends_an_fmu_that_never_returns(faulty_fmu, tmp_path):
+def test_the_watchdog_ends_an_fmu_that_never_returns(faulty_fmu, tmp_path, start_method):
     pidfile = tmp_path / "pids"
     loaded = load("spin", faulty_fmu, tmp_path, "spin", fault_time=1.2, duration=5.0)
     t0 = time.monotonic()
@@ -123,10 +134,10 @@ def test_the_watchdog_ends_an_fmu_that_never_returns(faulty_fmu, tmp_path):
 def test_the_watchdog_times_calls_not_runs(faulty_fmu, tmp_path):
     """A run far longer than the watchdog completes: only a call that does not return counts."""
     t0 = time.monotonic()
-    summary = run_supervised(load("long", faulty_fmu, tmp_path, duration=60.0), tmp_path,
+    summary = run_supervised(load("long", faulty_fmu, tmp_path, duration=300.0), tmp_path,
                              watchdog_s=0.5)
     assert summary["status"] == "complete" and time.monotonic() - t0 > 1.0
-    assert traces(tmp_path / "long")["time"].size == 60001
+    assert traces(tmp_path / "long")["time"].size == 300001
 
 
 def test_the_watchdog_comes_from_the_scenario(faulty_fmu, tmp_path):
@@ -168,11 +179,12 @@ def test_a_stop_request_ends_a_hung_run_as_interrupted(faulty_fmu, tmp_path):
     assert run_status(tmp_path / "stopped" / "run.h5") == "interrupted"
 
 
-def test_sigterm_ends_a_hung_supervised_run_within_the_grace_period(faulty_fmu, tmp_path):
+def test_sigterm_ends_a_hung_supervised_run_within_the_grace_period(faulty_fmu, tmp_path, start_method):
     path = write_scenario(tmp_path / "hung.yaml", faulty_fmu, "hang", fault_time=1.2, duration=60.0)
     pidfile, hang = tmp_path / "pids", tmp_path / "hanging"
     proc = start(["-c", SUPERVISED, str(path), str(tmp_path / "out"), "2"], tmp_path,
-                 FAULTY_FMU_PIDFILE=str(pidfile), FAULTY_FMU_HANGFILE=str(hang))
+                 FAULTY_FMU_PIDFILE=str(pidfile), FAULTY_FMU_HANGFILE=str(hang),
+                 ICPWB_SUPERVISOR_START=start_method)
     try:
         assert wait_until(hang.exists, 60), proc.stderr.read() if proc.poll() is not None else ""
         t0 = time.monotonic()
@@ -226,12 +238,13 @@ def test_a_forwarded_signal_stops_a_healthy_run_cleanly(faulty_fmu, tmp_path, si
         proc.kill()
 
 
-def test_the_run_dies_with_its_supervisor(faulty_fmu, tmp_path):
+def test_the_run_dies_with_its_supervisor(faulty_fmu, tmp_path, start_method):
     """SIGKILL to the supervisor (no chance to clean up): the kernel kills the child."""
     path = write_scenario(tmp_path / "orphan.yaml", faulty_fmu, "hang", fault_time=0.5)
     pidfile, hang = tmp_path / "pids", tmp_path / "hanging"
     proc = start(["-c", SUPERVISED, str(path), str(tmp_path / "out"), "5"], tmp_path,
-                 FAULTY_FMU_PIDFILE=str(pidfile), FAULTY_FMU_HANGFILE=str(hang))
+                 FAULTY_FMU_PIDFILE=str(pidfile), FAULTY_FMU_HANGFILE=str(hang),
+                 ICPWB_SUPERVISOR_START=start_method)
     try:
         assert wait_until(hang.exists, 60)
         (child,) = set(pids_in(pidfile))

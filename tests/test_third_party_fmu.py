@@ -29,7 +29,7 @@ import pytest
 from cosim.cli import main
 from cosim.fmu import FMUError
 from cosim.master import Master
-from cosim.recorder import open_run
+from cosim.recorder import open_run, run_info
 from cosim.runner import RunFailed, run_scenario
 from cosim.scenario import load_scenario_text
 
@@ -192,7 +192,7 @@ def test_third_party_phantom_runs_in_the_plant(fmu_dir, third_party, tmp_path, w
     assert summary["status"] == "complete" and summary["error"] is None
     assert summary["sim_time_s"] == pytest.approx(DURATION)
     with open_run(tmp_path / loaded.scenario.name / "run.h5") as f:
-        assert f.attrs["status"] == "complete"
+        assert run_info(f)["status"] == "complete"
         tr = f["traces"]
         t, icp, ecg = tr["time"][:], tr["Phantom.icp"][:], tr["Phantom.ecg"][:]
         vol = tr["Balloon.volume"][:]
