@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import sys
 import traceback
+import warnings
 from pathlib import Path
 
 from fmpy import read_model_description
@@ -85,6 +86,8 @@ def print_summary(s: dict) -> None:
               f"max {timing['max']:.1f} us")
     print("  constraint violations: " + ", ".join(f"{k} {'n/a' if v != v else v}"
                                                   for k, v in cv.items()))
+    for w in s.get("warnings") or []:
+        print(f"  warning: {w}")
     print(f"  run file: {s.get('run_file')}")
 
 
@@ -170,7 +173,7 @@ def cmd_fmu_check(args) -> int:
             print(f"{args.fmu}: {p}", file=sys.stderr)
         return EXIT_FAILED
     print(table)
-    print(f"{args.fmu}: valid (fmpy found no problems)")
+    print(f"{args.fmu}: valid (fmpy found no problems; it instantiates and takes a step)")
     return 0
 
 
@@ -219,6 +222,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if not args.debug:  # numpy's RuntimeWarnings would print ahead of the one-line error
+        warnings.simplefilter("ignore", RuntimeWarning)
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -172,7 +172,10 @@ class FMUInstance:
             self.slave.instantiate(callbacks=MessageLog.callbacks())
         except Exception as exc:
             shutil.rmtree(self._unzipped, ignore_errors=True)
-            raise FMUError(f"{path}: cannot load the FMU's binary ({exc})".splitlines()[0]) from None
+            said = self.log.last() if hasattr(self, "log") else ""
+            said = "" if said.startswith("(the FMU logged no") else f"; the FMU logged: {said}"
+            raise FMUError(f"{path}: cannot load the FMU's binary ({exc}){said}"
+                           .splitlines()[0]) from None
         dll = self.slave.dll
         self._comp = self.slave.component
         self._set_real = dll.fmi2SetReal

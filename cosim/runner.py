@@ -248,6 +248,10 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
         "commands_clamped": counters.get("commands_clamped", 0)}
     if controller is not None:
         summary |= _controller_blocks(controller, summary)
+        slow = _slow_tick(summary.get("controller_timing_us") or {}, sc.controller.period)
+        if slow:
+            summary["controller_timing_us"]["over_period"] = True
+            summary.setdefault("warnings", []).append(slow)
     summary = write_summary(summary_path, summary)
     if status != "complete":
         raise RunFailed(f"{sc.name}: {status}: {error}", status, summary)
@@ -273,6 +277,16 @@ def _finish(recorder: Recorder, status: str, error, loaded: Loaded, controller, 
         results["summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
     recorder.close(status, error, {"wall_time_s": wall})
     return results
+
+
+def _slow_tick(timing: dict, period_s: float) -> str | None:
+    """A warning when the controller's tick p99 exceeds its period: on a real bench it
+    could not keep up."""
+    p99 = timing.get("p99")
+    if p99 is None or not p99 > period_s * 1e6:
+        return None
+    return (f"controller tick p99 {p99:.0f} us exceeds its period {period_s * 1e6:.0f} us: "
+            f"it could not keep up in real time")
 
 
 def _controller_blocks(controller: Controller, summary: dict) -> dict:

@@ -176,7 +176,7 @@ def test_fmu_check_passes_on_the_standard_conforming_copy(third_party, capsys):
     assert main(["fmu", "check", str(path)]) == 0
     out = capsys.readouterr().out
     assert "LinearPhantom (FMI 2.0, CoSimulation" in out
-    assert f"{path}: valid (fmpy found no problems)" in out
+    assert f"{path}: valid (fmpy found no problems; it instantiates and takes a step)" in out
     rows = {line.split()[0]: line.split() for line in out.splitlines()[2:-1]}
     assert rows["balloon_volume"][1:5] == ["input", "continuous", "Real", "ml"]
     assert rows["icp"][1:5] == ["output", "continuous", "Real", "mmHg"]

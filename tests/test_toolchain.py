@@ -125,3 +125,34 @@ def test_cli_check_prints_the_interface(fmu_dir, capsys):
     for name in ("current", "load_force", "position", "velocity", "solver.method"):
         assert name in out
     assert "valid" in out
+
+
+def _rewritten(src: Path, dst: Path, rename=None, xml=None) -> Path:
+    """A copy of an FMU with archive members renamed and/or its XML edited."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            name = rename(item.filename) if rename else item.filename
+            if item.filename == "modelDescription.xml" and xml:
+                data = xml(data.decode()).encode()
+            zout.writestr(name, data)
+    return dst
+
+
+def test_cli_check_instantiates_and_reports_a_bad_guid_with_the_fmus_message(fmu_dir, tmp_path, capsys):
+    import re
+
+    bad = _rewritten(fmu_dir / "Motor.fmu", tmp_path / "Motor.fmu",
+                     xml=lambda t: re.sub(r'guid="[^"]*"', 'guid="{00000000-0000-0000-0000-000000000000}"', t))
+    assert main(["fmu", "check", str(bad)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert "instantiate / one step failed" in err and "the FMU logged:" in err
+    assert "GUID" in err.upper() or "guid" in err
+
+
+def test_cli_check_refuses_an_fmu_without_a_binary_for_this_platform(fmu_dir, tmp_path, capsys):
+    win = _rewritten(fmu_dir / "Motor.fmu", tmp_path / "Motor.fmu",
+                     rename=lambda n: n.replace("binaries/linux64/", "binaries/win64/").replace(".so", ".dll"))
+    assert main(["fmu", "check", str(win)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.endswith("no binary for this platform (linux64); the FMU has: c-code, win64")

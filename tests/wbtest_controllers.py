@@ -67,3 +67,48 @@ class Echo:
 
     def step(self, t, y, u, log) -> None:
         log[0] = y[0]
+
+
+class Exiting(Hold):
+    """Calls sys.exit(0) from its tick: the run must still end failed."""
+
+    def step(self, t, y, u, log) -> None:
+        import sys
+
+        super().step(t, y, u, log)
+        if self.ticks > 20:
+            sys.exit(0)
+
+
+class BadSummary(Hold):
+    def summary(self) -> dict:
+        raise RuntimeError("summary is broken")
+
+
+class Returning(Hold):
+    """Returns its command instead of writing u."""
+
+    def step(self, t, y, u, log):
+        return np.array([1.0])
+
+
+class StringActuators(Hold):
+    def __init__(self):
+        super().__init__()
+        self.actuators = "Motor.current"
+
+
+class InitRaises(Hold):
+    def __init__(self, target_mm: float = 0.63):
+        super().__init__(target_mm)
+        raise TypeError("an error of the controller's own")
+
+
+class Slow(Hold):
+    """15 ms per 10 ms tick."""
+
+    def step(self, t, y, u, log) -> None:
+        import time
+
+        super().step(t, y, u, log)
+        time.sleep(0.015)
