@@ -66,6 +66,7 @@ import argparse
 import sys
 import time as _time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 from scipy.linalg import toeplitz
@@ -73,9 +74,12 @@ from scipy.optimize import least_squares
 
 from cosim.recorder import open_run
 
-from .model import IdentifiedModel, discrete_physical
+from .model import DISCRETISATIONS, IdentifiedModel, flat_reduction
 
 STRUCTURES = ("physical", "spring", "general")
+# About an operating point (`about`): the spring structure fitted, the paper's flat
+# structure fitted directly ('flat_fit', reported only) and reduced from the spring fit.
+DEVIATION_STRUCTURES = ("spring", "flat_fit", "flat")
 # Upper bound of the fitted damping a [1/s]: at a dt = 100 the velocity settles within a
 # sample and the fit is first order in effect; beyond it a is no longer identifiable.
 A_MAX = 1e4
@@ -117,22 +121,43 @@ def _segments(v: np.ndarray, n: int) -> np.ndarray:
 
 
 class _Fit:
-    """Segmented output-error criterion of one data part (variable projection)."""
+    """Segmented output-error criterion of one data part (variable projection).
 
-    def __init__(self, u: np.ndarray, y: np.ndarray, seg: int):
+    Each segment has its own initial state. The constant input bias is the segment's own
+    too, or, for a deviation model (`shared_bias`), one for all segments: minus the
+    holding current of the operating point."""
+
+    def __init__(self, u: np.ndarray, y: np.ndarray, seg: int, shared_bias: bool = False):
         self.U = _segments(u, seg)
         self.Y = _segments(y, seg)
-        self.seg = seg
+        self.seg, self.shared = seg, shared_bias
+
+    def _solve(self, A: np.ndarray, B: np.ndarray, F: np.ndarray, shared: list[np.ndarray]):
+        """The residual of F (n, S) after the segment-local fit and the fit shared by all
+        segments of the regressors `shared` (each (n, S)); and the shared coefficients."""
+        O, H = _response(A, B, self.seg)
+        h = H.sum(axis=1, keepdims=True)
+        local = O if self.shared else np.column_stack([O, h])
+        if self.shared:
+            shared = shared + [np.broadcast_to(h, F.shape)]
+        PF = _project_out(local, F)
+        if not shared:
+            return PF, np.zeros(0)
+        PG = np.column_stack([_project_out(local, g).ravel() for g in shared])
+        coef, *_ = np.linalg.lstsq(PG, PF.ravel(), rcond=None)
+        return PF - (PG @ coef).reshape(PF.shape), coef
 
     def residual(self, A: np.ndarray, B: np.ndarray) -> np.ndarray:
-        O, H = _response(A, B, self.seg)
-        return _project_out(_local_basis(O, H), self.Y - H @ self.U).ravel()
+        _, H = _response(A, B, self.seg)
+        return self._solve(A, B, self.Y - H @ self.U, [])[0].ravel()
 
     def biases(self, A: np.ndarray, B: np.ndarray) -> dict:
-        """Quantiles of the fitted per-segment input biases [A] (reported, not kept)."""
-        O, H = _response(A, B, self.seg)
-        Phi = _local_basis(O, H)
-        coef, *_ = np.linalg.lstsq(Phi, self.Y - H @ self.U, rcond=None)
+        """The fitted input biases [A] (reported; for a deviation model the shared one)."""
+        _, H = _response(A, B, self.seg)
+        if self.shared:
+            return {"shared": float(self._solve(A, B, self.Y - H @ self.U, [])[1][0])}
+        O = _response(A, B, self.seg)[0]
+        coef, *_ = np.linalg.lstsq(_local_basis(O, H), self.Y - H @ self.U, rcond=None)
         q = np.quantile(coef[2], [0.0, 0.5, 1.0])
         # How the bias moves along the stroke (the load is nonlinear): a straight line in
         # the segment's mean position, so a user of the model can take it where it works.
@@ -142,15 +167,9 @@ class _Fit:
 
     def profile_b(self, A1: np.ndarray, B1: np.ndarray) -> tuple[float, float]:
         """For a model with unit gain (B1 for b = 1): the best b and the cost (b enters linearly)."""
-        O, H = _response(A1, B1, self.seg)
-        Phi = _local_basis(O, H)
-        PY = _project_out(Phi, self.Y)
-        PX = _project_out(Phi, H @ self.U)
-        den = float(np.sum(PX * PX))
-        if den <= 0.0:
-            return float("nan"), float("inf")
-        b = float(np.sum(PY * PX)) / den
-        return b, float(np.sum((PY - b * PX) ** 2))
+        _, H = _response(A1, B1, self.seg)
+        res, coef = self._solve(A1, B1, self.Y, [H @ self.U])
+        return float(coef[0]), float(np.sum(res * res))
 
 
 def predictions(A, B, u, y, horizon: int, past: int, start: int = 0, stop: int | None = None):
@@ -196,13 +215,17 @@ def metrics(A, B, u, y, horizon: int, past: int, start: int = 0, stop: int | Non
 
 def _fit_structure(name: str, fit: _Fit, dt: float, init=None):
     """Least-squares fit of one structure; returns (A, B, params dict, result)."""
-    if name in ("physical", "spring"):
+    if name in ("physical", "spring", "flat"):
+        disc = DISCRETISATIONS[name]
+        has_k = name != "physical"
+        # Euler is stable for a dt < 2 only; the exact discretisation takes any a.
+        a_max = 1.99 / dt if name == "flat" else A_MAX
         if init is None:  # coarse grid with the gain profiled out, then refine
             best = None
-            ks = [0.0] if name == "physical" else [0.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5]
+            ks = [0.0, 30.0, 100.0, 300.0, 1e3, 3e3, 1e4, 3e4, 1e5] if has_k else [0.0]
             for k in ks:
-                for a in np.logspace(0.5, 3.7, 17):
-                    A1, B1 = discrete_physical(a, 1.0, dt, k)
+                for a in np.logspace(0.5, np.log10(0.99 * a_max), 17):
+                    A1, B1 = disc(a, 1.0, dt, k)
                     b, cost = fit.profile_b(A1, B1)
                     if b > 0 and (best is None or cost < best[0]):
                         best = (cost, a, b, k)
@@ -216,23 +239,23 @@ def _fit_structure(name: str, fit: _Fit, dt: float, init=None):
 
         def unpack(th):
             a, b = np.exp(th[0]), np.exp(th[1])
-            k = th[2] * kscale if name == "spring" else 0.0
+            k = th[2] * kscale if has_k else 0.0
             return a, b, k
 
         def res(th):
             a, b, k = unpack(th)
-            return fit.residual(*discrete_physical(a, b, dt, k))
+            return fit.residual(*disc(a, b, dt, k))
 
-        a0 = min(a0, 0.5 * A_MAX)
-        th0 = [np.log(a0), np.log(b0)] + ([k0 / kscale] if name == "spring" else [])
-        lo = [-np.inf, -np.inf] + ([-np.inf] if name == "spring" else [])
-        hi = [np.log(A_MAX), np.inf] + ([np.inf] if name == "spring" else [])
+        a0 = min(a0, 0.5 * a_max)
+        th0 = [np.log(a0), np.log(b0)] + ([k0 / kscale] if has_k else [])
+        lo = [-np.inf, -np.inf] + ([-np.inf] if has_k else [])
+        hi = [np.log(a_max), np.inf] + ([np.inf] if has_k else [])
         r = least_squares(res, th0, bounds=(lo, hi), method="trf", x_scale=1.0, xtol=1e-12,
                           ftol=1e-12, gtol=1e-12, max_nfev=400)
         a, b, k = unpack(r.x)
-        A, B = discrete_physical(a, b, dt, k)
-        params = {"a": a, "b": b} | ({"k": k} if name == "spring" else {})
-        params["a_at_bound"] = bool(a > 0.99 * A_MAX)
+        A, B = disc(a, b, dt, k)
+        params = {"a": a, "b": b} | ({"k": k} if has_k else {})
+        params["a_at_bound"] = bool(a > 0.99 * a_max)
         # Standard errors from the Jacobian of the projected residuals (white-noise
         # assumption: optimistic, since the residuals also hold unmodelled dynamics).
         dof = max(1, r.fun.size - r.x.size - 3 * fit.Y.shape[1])
@@ -243,7 +266,7 @@ def _fit_structure(name: str, fit: _Fit, dt: float, init=None):
             se[:] = np.nan
         params["a_rel_se"] = float(se[0])  # on log a: relative
         params["b_rel_se"] = float(se[1])
-        if name == "spring":
+        if has_k:
             params["k_se"] = float(se[2] * kscale)
         return A, B, params, r
     if name == "general":
@@ -267,14 +290,20 @@ def _fit_structure(name: str, fit: _Fit, dt: float, init=None):
 
 def identify(time, u, y, dt: float = 0.01, estimation_fraction: float = 0.7, *,
              horizon: int = 20, past: int = 20, fit_segment: int = 50, structure: str = "auto",
-             prefer_simpler_within: float = 0.05, source: str = "") -> IdentifiedModel:
+             prefer_simpler_within: float = 0.05, source: str = "",
+             about: float | None = None) -> IdentifiedModel:
     """Fit (A, B) to current u [A] and measured position y [mm] sampled every dt.
 
     u[k] is the current held over [t_k, t_k + dt) and y[k] the position measured at t_k
     (as the master records them). The first `estimation_fraction` of the samples is fitted,
     the rest validates. `structure` is 'auto' (the smallest validation RMS error; a
     simpler structure is kept if it is within `prefer_simpler_within` of the best),
-    or one of 'physical', 'spring', 'general'."""
+    or one of 'physical', 'spring', 'general'.
+
+    With `about` [mm], a deviation model about that position is fitted instead: position
+    deviations y - about, one input bias shared by all segments (minus the holding
+    current there, `op_current_a`), structures 'flat' (the paper's, the default) and
+    'spring' ('auto': the better one)."""
     t_start = _time.perf_counter()
     u = np.asarray(u, float).ravel()
     y = np.asarray(y, float).ravel()
@@ -292,27 +321,37 @@ def identify(time, u, y, dt: float = 0.01, estimation_fraction: float = 0.7, *,
                              f"(steps {steps.min():.6g}..{steps.max():.6g} s)")
     if not 0.1 <= estimation_fraction <= 0.95:
         raise ValueError(f"estimation_fraction {estimation_fraction} is outside 0.1..0.95")
-    if structure != "auto" and structure not in STRUCTURES:
-        raise ValueError(f"unknown model structure '{structure}' (one of {', '.join(STRUCTURES)}, auto)")
+    names = STRUCTURES if about is None else DEVIATION_STRUCTURES
+    if structure != "auto" and (structure not in names or structure == "flat_fit"):
+        raise ValueError(f"unknown model structure '{structure}' (one of {', '.join(names)}, auto)")
+    if about is not None:
+        y = y - about
     n = len(y)
     n_est = int(round(estimation_fraction * n))
     if n_est < 4 * fit_segment or n - n_est < past + horizon:
         raise ValueError(f"too little data: {n} samples for segments of {fit_segment} and "
                          f"{past}+{horizon}-sample validation windows")
-    fit = _Fit(u[:n_est], y[:n_est], fit_segment)
+    fit = _Fit(u[:n_est], y[:n_est], fit_segment, shared_bias=about is not None)
     total = float(np.sum((fit.Y - fit.Y.mean(axis=0)) ** 2))
 
     cands: dict[str, dict] = {}
     models: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-    for name in STRUCTURES:  # all three are cheap: always fitted and reported
-        if name == "general":
+    for name in names:  # all are cheap: always fitted and reported
+        if name == "flat":  # the spring fit reduced to the paper's structure (see the notes)
+            A, B, params = flat_reduction(*models["spring"], dt)
+            r = SimpleNamespace(nfev=0, success=True)
+            cost = float(np.sum(fit.residual(A, B) ** 2))
+            biases = cands["spring"]["segment_bias_a"]  # the same holding current
+        elif name == "general":
             best = min((c for c in ("physical", "spring") if c in models),
                        key=lambda c: cands[c]["criterion_cost"])
             A, B, params, r = _fit_structure(name, fit, dt, init=models[best])
             cost = float(np.sum(fit.residual(A, B) ** 2))
+            biases = fit.biases(A, B)
         else:
-            A, B, params, r = _fit_structure(name, fit, dt)
+            A, B, params, r = _fit_structure(name.removesuffix("_fit"), fit, dt)
             cost = float(np.sum(r.fun ** 2))
+            biases = fit.biases(A, B)
         models[name] = (A, B)
         est = metrics(A, B, u, y, horizon, past, 0, n_est)
         val = metrics(A, B, u, y, horizon, past, n_est, n)
@@ -320,12 +359,13 @@ def identify(time, u, y, dt: float = 0.01, estimation_fraction: float = 0.7, *,
                        "criterion_fit_pct": 100.0 * (1.0 - np.sqrt(cost / total)) if total > 0 else float("nan"),
                        "estimation": est, "validation": val, "nfev": int(r.nfev),
                        "success": bool(r.success),
-                       "segment_bias_a": fit.biases(A, B)}
+                       "segment_bias_a": biases}
         if name == "general":
             cands[name]["started_from"] = best
     if structure == "auto":
-        best_rms = min(c["validation"]["rms_error_mm"] for c in cands.values())
-        chosen = next(nm for nm in STRUCTURES
+        choice = [nm for nm in names if nm != "flat_fit"]
+        best_rms = min(cands[nm]["validation"]["rms_error_mm"] for nm in choice)
+        chosen = next(nm for nm in choice
                       if cands[nm]["validation"]["rms_error_mm"] <= (1 + prefer_simpler_within) * best_rms)
     else:
         chosen = structure
@@ -333,7 +373,7 @@ def identify(time, u, y, dt: float = 0.01, estimation_fraction: float = 0.7, *,
     # a, b (k) of the chosen structure; for 'general', of the structured fit it started from.
     phys = c["params"] if chosen != "general" else cands[c["started_from"]]["params"]
     notes = _notes(cands, chosen, structure, horizon, past, fit_segment, n_est, n - n_est, dt,
-                   prefer_simpler_within)
+                   prefer_simpler_within, about)
     model = IdentifiedModel(
         A=c["A"], B=c["B"], C=np.array([[1.0, 0.0]]), dt=dt,
         fit_pct=c["estimation"]["fit_pct"], validation_fit_pct=c["validation"]["fit_pct"],
@@ -343,13 +383,19 @@ def identify(time, u, y, dt: float = 0.01, estimation_fraction: float = 0.7, *,
         source=source, notes=notes, structure=chosen, a=phys["a"], b=phys["b"],
         k=phys.get("k"), horizon=horizon, past=past,
         candidates={k: {kk: vv for kk, vv in v.items()} for k, v in cands.items()})
+    if about is not None:
+        model.op_position_mm = float(about)
+        model.op_current_a = -c["segment_bias_a"]["shared"]
     model.identification_time_s = _time.perf_counter() - t_start
     return model
 
 
-def _notes(cands, chosen, structure, horizon, past, seg, n_est, n_val, dt, within) -> str:
+def _notes(cands, chosen, structure, horizon, past, seg, n_est, n_val, dt, within,
+           about=None) -> str:
+    own = "initial state and input bias" if about is None else \
+        f"initial state, one input bias shared by all; deviations from {about:g} mm"
     lines = [f"Prediction-error fit (segmented output error, {seg}-sample segments with their own "
-             f"initial state and input bias, projected out) on {n_est} samples; validation on the "
+             f"{own}, projected out) on {n_est} samples; validation on the "
              f"last {n_val} samples. Metrics: {horizon}-step ({horizon * dt:.2f} s) predictions "
              f"from x0 and input bias estimated on the {past} samples before each window."]
     for name, c in cands.items():
@@ -369,6 +415,15 @@ def _notes(cands, chosen, structure, horizon, past, seg, n_est, n_val, dt, withi
                                         f"within {100 * within:g} % of the best is preferred)"
                                         if structure == "auto" else " (requested)"))
     sb = cands[chosen]["segment_bias_a"]
+    if about is not None:
+        lines.append(f"The shared input bias is minus the holding current at {about:g} mm: "
+                     f"{-sb['shared']:.4f} A, the model's operating point.")
+        lines.append("flat is the spring fit reduced to the paper's structure (CB = 0): its dominant "
+                     "pole and static gain, the sub-tick velocity pole replaced by one tick of delay. "
+                     "flat_fit, the same structure fitted directly, is not usable: the current moves "
+                     "the piston within the tick it is applied (CB > 0), which CB = 0 cannot express, "
+                     "and the fit trades the missing tick for a model that hardly responds.")
+        return "\n".join(lines)
     lines.append(f"The segment input biases (hold current against the balloon load and friction; "
                  f"{sb['min']:.3f}..{sb['max']:.3f} A, median {sb['median']:.3f} A) are not part of "
                  f"the model: the offset-free MPC's disturbance state takes their role.")
@@ -412,6 +467,11 @@ def add_command(subparsers) -> None:
     p.add_argument("scenario", help="an excitation scenario, e.g. scenarios/identify.yaml")
     p.add_argument("--out", help="model file (default: <run folder>/model.json)")
     p.add_argument("--runs", help="where the excitation run goes (default: its output.dir)")
+    p.add_argument("--about", type=float, metavar="MM",
+                   help="a deviation model about this position and its holding current")
+    p.add_argument("--structure", default="auto",
+                   help=f"auto (default), or one of {', '.join(STRUCTURES)}; with --about: "
+                        f"spring or flat (the paper's)")
     p.set_defaults(func=cmd_identify)
 
 
@@ -422,6 +482,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
     from cosim.runner import RunFailed, run_scenario
     from cosim.scenario import load_scenario
 
+    allowed = ("auto",) + (STRUCTURES if args.about is None else ("spring", "flat"))
+    if args.structure not in allowed:
+        print(f"icpwb: error: --structure {args.structure}: one of {', '.join(allowed)}",
+              file=sys.stderr)
+        return EXIT_FAILED
     loaded = load_scenario(args.scenario)
     bar, update = _progress_bar(loaded.scenario.duration, f"identify {loaded.scenario.name}")
     try:
@@ -432,8 +497,13 @@ def cmd_identify(args: argparse.Namespace) -> int:
         return EXIT_INTERRUPTED if exc.status == "interrupted" else EXIT_FAILED
     bar.close()
     roles = loaded.scenario.roles  # the excitation's channels; today's names if unbound
-    model = identify_run(summary["run_file"], position=roles.get("position", "Motor.position"),
-                         current=roles.get("current", "Motor.current"))
+    try:
+        model = identify_run(summary["run_file"], position=roles.get("position", "Motor.position"),
+                             current=roles.get("current", "Motor.current"), about=args.about,
+                             structure=args.structure)
+    except ValueError as exc:
+        print(f"icpwb: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     out = Path(args.out) if args.out else Path(summary["run_file"]).parent / "model.json"
     model.save(out)
     print(model.summary())

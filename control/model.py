@@ -7,7 +7,18 @@ State x = [position mm, velocity mm/s], input u = motor current A, dt = 10 ms:
 Only the position is measured (as on the bench). `structure` says how (A, B) came about:
 ``physical`` (damped double integrator x'' = -a x' + b u, discretised exactly by
 zero-order hold), ``spring`` (the same with a stiffness term -k x) or ``general`` (all six
-entries free); control.identify fits all three and explains the choice.
+entries free); control.identify fits all three and explains the choice. ``flat`` is the
+paper's structure: the same equation discretised by forward Euler,
+
+    A = [[1, dt], [-k dt, 1 - a dt]],    B = [[0], [b dt]],
+
+so that CB = 0 and the position is a flat output (relative degree 2).
+
+A model may be a deviation model about an operating point (`op_position_mm`,
+`op_current_a`): then x, u and y above are deviations from (op_position_mm, 0) and
+op_current_a, and the MPC works in those deviation variables (control.tracking).
+A model without an operating point has it at (0 mm, 0 A): the spring is anchored at the
+fully retracted piston, and a constant input bias (`bias_at`) must make up the rest.
 
 This module is all an MPC run imports; the estimator (with scipy.optimize) is
 control.identify.
@@ -47,6 +58,8 @@ class IdentifiedModel:
     past: int = 20  # samples before a window used to estimate its initial state and bias
     candidates: dict = field(default_factory=dict)  # every structure: A, B, parameters, metrics
     identification_time_s: float | None = None
+    op_position_mm: float = 0.0  # the operating point of a deviation model (0: none)
+    op_current_a: float = 0.0  # the holding current there
 
     def __post_init__(self) -> None:
         self.A = np.asarray(self.A, dtype=float).reshape(2, 2)
@@ -54,9 +67,21 @@ class IdentifiedModel:
         self.C = np.asarray(self.C, dtype=float).reshape(1, 2)
         self.dt = float(self.dt)
 
+    @property
+    def deviation(self) -> bool:
+        return self.op_position_mm != 0.0 or self.op_current_a != 0.0
+
+    @property
+    def static_gain_mm_per_a(self) -> float:
+        """C (I - A)^-1 B: how far a constant current moves the model's position."""
+        return float(np.ravel(self.C @ np.linalg.solve(np.eye(2) - self.A, self.B))[0])
+
     def bias_at(self, position_mm: float) -> float:
         """The input bias [A] (u + d acts on the model) that the fit found at a position:
-        the constant disturbance an MPC without an observer has to assume there."""
+        the constant disturbance an MPC without an observer has to assume there (none for
+        a deviation model: its operating point takes that role)."""
+        if self.deviation:
+            return 0.0
         sb = self.candidates.get(self.structure, {}).get("segment_bias_a", {})
         if "per_mm" in sb:
             return float(sb["at_0mm"] + sb["per_mm"] * position_mm)
@@ -102,7 +127,9 @@ class IdentifiedModel:
             raise ValueError(f"{path}: {exc}") from None
 
     def summary(self) -> str:
-        lines = [f"structure {self.structure}, dt {self.dt} s",
+        lines = [f"structure {self.structure}, dt {self.dt} s"
+                 + (f", deviations about {self.op_position_mm:.4g} mm and {self.op_current_a:.4g} A"
+                    if self.deviation else ""),
                  f"A = {np.array2string(self.A, precision=6)}",
                  f"B = {np.array2string(self.B.ravel(), precision=6)}",
                  f"a = {self.a:.4g} 1/s, b = {self.b:.4g} mm/s^2/A"
@@ -145,6 +172,27 @@ def zoh(Ac: np.ndarray, Bc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarr
 
 def discrete_physical(a: float, b: float, dt: float, k: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     return zoh(*continuous(a, b, k), dt)
+
+
+def discrete_flat(a: float, b: float, dt: float, k: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Forward Euler of x'' = -k x - a x' + b u: the paper's flat structure (CB = 0)."""
+    return np.array([[1.0, dt], [-k * dt, 1.0 - a * dt]]), np.array([[0.0], [b * dt]])
+
+
+def flat_reduction(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, dict]:
+    """The flat model (CB = 0) with the dominant pole p and the static gain G0 of (A, B):
+    the other pole (a velocity that settles within a tick) becomes one tick of delay,
+    G(z) = G0 (1 - p) / (z (z - p)). Returns (A, B, Euler parameters a, b, k)."""
+    poles = np.linalg.eigvals(A)
+    p = float(np.real(poles[np.argmax(np.abs(poles))]))
+    gain = float(np.linalg.solve(np.eye(2) - A, np.asarray(B, float).reshape(2, 1))[0, 0])
+    a, k = (2.0 - p) / dt, (1.0 - p) / dt ** 2
+    b = gain * k
+    return (*discrete_flat(a, b, dt, k), {"a": a, "b": b, "k": k, "pole": p, "gain_mm_per_a": gain})
+
+
+DISCRETISATIONS = {"physical": discrete_physical, "spring": discrete_physical,
+                   "flat": discrete_flat}
 
 
 def simulate(model, x0, u, d: float = 0.0) -> np.ndarray:

@@ -122,24 +122,34 @@ class Observer:
 class DisturbanceMemory:
     """d_hat over one heartbeat, indexed by ticks since the trigger.
 
-    `record(phase, d)` stores this period's estimate; at a trigger `new_period()` makes
-    it the memory used for predictions (with gain < 1: moves the memory that far towards
-    it) and returns the convergence measure max |d'_k - d_k| over the period. `predict(phase, N, period)` gives d_hat(k+i-T)
-    for i = 0..N-1 (the disturbance acting on u_i), wrapping at the expected period so
-    the preview crosses into the next beat.
+    `record(phase, d)` stores this period's estimate d'; at a trigger `new_period()`
+    returns the convergence measure of Algorithm 1, max_k |d'_k - d_k| against the memory
+    d used during the period, and makes d' the memory (with gain < 1: moves the memory
+    that far towards it, a forgetting factor). The measure is taken on the position:
+    the difference d' - d is passed through `effect`, the response of the predicted
+    position to the disturbance (for an output disturbance [1], for an input one the
+    model's Markov parameters), so it is in mm whatever the form, and it does not depend
+    on the gain. `predict(phase, N, period)` gives d_hat(k+i-T) for i = 0..N-1 (the
+    disturbance acting on u_i), wrapping at the expected period so the preview crosses
+    into the next beat. `reshape(shift, scale)` adapts the memory to a new pulse shape.
 
     The observer's estimate after the update at tick k has seen y(k), which reflects the
     disturbance of the step before, and its poles add a lag of their own: the caller
     records with `phase - lag` so that the memory lines up with the disturbance itself.
     """
 
-    def __init__(self, capacity: int = 400, gain: float = 1.0):
+    def __init__(self, capacity: int = 400, gain: float = 1.0, effect=(1.0,)):
         if not 0.0 < gain <= 1.0:
             raise ValueError(f"memory gain must be in (0, 1], got {gain}")
         self.capacity = capacity
         self.gain = gain
-        self.prev = np.zeros(capacity)
-        self.cur = np.zeros(capacity)
+        self.effect = np.asarray(effect, float).ravel()
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget everything: predictions fall back to the current estimate."""
+        self.prev = np.zeros(self.capacity)
+        self.cur = np.zeros(self.capacity)
         self.cur_len = 0
         self.prev_len = 0
         self.have_prev = False
@@ -155,15 +165,35 @@ class DisturbanceMemory:
         # Beyond what the last period covered, hold its final value.
         if self.cur_len:
             self.cur[self.cur_len:] = self.cur[self.cur_len - 1]
+        if n:
+            change = np.convolve(self.cur[:n] - self.prev[:n], self.effect)[:n]
+            self.convergence = float(np.max(np.abs(change)))
+        else:
+            self.convergence = float("inf")
         if n and self.gain < 1.0:
-            # Average over beats (a forgetting factor): the stored sequence moves towards
-            # the new estimate by `gain`, which filters the beat-to-beat noise of d_hat.
+            # Average over beats: the stored sequence moves towards the new estimate by
+            # `gain`, which filters the beat-to-beat noise of d_hat.
             self.cur[:n] = self.prev[:n] + self.gain * (self.cur[:n] - self.prev[:n])
-        self.convergence = float(np.max(np.abs(self.cur[:n] - self.prev[:n]))) if n else float("inf")
         self.prev, self.cur = self.cur, self.prev
         self.prev_len, self.cur_len = self.cur_len, 0
         self.have_prev = self.prev_len > 0
         return self.convergence
+
+    def rest_level(self, tail: int = 20) -> float:
+        """The memory's level at rest: the median over the end of the stored beat."""
+        return float(np.median(self.prev[max(self.prev_len - tail, 0):self.prev_len]))
+
+    def reshape(self, shift: int, scale: float) -> None:
+        """A new pulse shape: the memory is delayed by `shift` ticks and its deviation from
+        the rest level scaled by `scale` (the ratio of the magnitudes; 0 leaves the rest
+        level alone), so the next beat does not replay the disturbance of the old pulse."""
+        if not self.have_prev:
+            return
+        n, rest = self.prev_len, self.rest_level()
+        idx = np.arange(n) - shift
+        old = np.where((idx >= 0) & (idx < n), self.prev[np.clip(idx, 0, n - 1)], rest)
+        self.prev[:n] = rest + scale * (old - rest)
+        self.prev[n:] = self.prev[n - 1]
 
     def predict(self, phase: int, N: int, period: int | None, out: np.ndarray, fallback: float) -> None:
         if not self.have_prev:

@@ -57,6 +57,8 @@ class TrackingOptions(_Section):
     periodic_memory: StrictBool = True
     memory_lag: Whole = Field(2, ge=0, le=100)  # ticks
     memory_gain: Real = Field(0.5, gt=0.0, le=1.0)
+    memory_on_change: Literal["reshape", "keep", "clear"] = "reshape"  # at a new pulse shape
+    undershoot_mm: Real | None = Field(None, ge=0.0)  # the plan's floor below the pulse's trough
     pid_tau_c: Real = Field(0.1, gt=0.0, le=10.0)  # s, closed-loop time constant
     solver: Literal["daqp", "osqp"] = "daqp"
 
@@ -103,7 +105,7 @@ class TrackingPlugin(ControllerPlugin):
     reference_model = ReferenceSpec
 
     def strategy(self, model: IdentifiedModel, options: TrackingOptions, limits: Limits,
-                 baseline_mm: float, dt: float) -> Strategy:
+                 shape: PulseShape, dt: float) -> Strategy:
         raise NotImplementedError
 
     def check(self, options: TrackingOptions | None, reference: ReferenceSpec | None,
@@ -136,7 +138,7 @@ class TrackingPlugin(ControllerPlugin):
         shape = reference.shape() if reference is not None else PulseShape()
         limits = Limits(pos=_box(ctx, "position"), vel=_box(ctx, "velocity"),
                         u=_box(ctx, "current"))
-        strategy = self.strategy(model, options, limits, shape.baseline_mm, ctx.period)
+        strategy = self.strategy(model, options, limits, shape, ctx.period)
         return TrackingController(strategy, shape, ctx.period, options.horizon, measurements,
                                   actuator)
 
@@ -144,15 +146,15 @@ class TrackingPlugin(ControllerPlugin):
 class PIDPlugin(TrackingPlugin):
     kind, options_model = "pid", PIDOptions
 
-    def strategy(self, model, options, limits, baseline_mm, dt):
+    def strategy(self, model, options, limits, shape, dt):
         return PIDStrategy(model, dt, options.pid_tau_c, limits.u)
 
 
 class MPCPlugin(TrackingPlugin):
     kind, options_model = "mpc", MPCOptions
 
-    def strategy(self, model, options, limits, baseline_mm, dt):
-        return MPCStrategy(model, baseline_mm, options.horizon, limits, options.state_poles,
+    def strategy(self, model, options, limits, shape, dt):
+        return MPCStrategy(model, shape.baseline_mm, options.horizon, limits, options.state_poles,
                            options.solver)
 
 
@@ -160,8 +162,9 @@ class OffsetFreeMPCPlugin(TrackingPlugin):
     kind, options_model = "offset_free_mpc", OffsetFreeMPCOptions
     supports_learning = True
 
-    def strategy(self, model, options, limits, baseline_mm, dt):
+    def strategy(self, model, options, limits, shape, dt):
         o = options
-        return OffsetFreeStrategy(model, baseline_mm, dt, o.horizon, limits, o.disturbance,
+        return OffsetFreeStrategy(model, shape.baseline_mm, dt, o.horizon, limits, o.disturbance,
                                   o.observer_poles, o.periodic_memory, o.memory_lag,
-                                  o.memory_gain, o.solver)
+                                  o.memory_gain, o.solver, o.memory_on_change, o.undershoot_mm,
+                                  shape.trough_mm)

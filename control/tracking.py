@@ -16,7 +16,7 @@ about each completed beat through `on_period`.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -45,11 +45,14 @@ class Period:
 class PulseReference:
     """QRS trigger -> pulse of the current shape, its preview over the horizon, and the
     beat bookkeeping (pending shape, `on_period`). `new_period` is called when a beat
-    ends and returns its convergence measure [mm] for `Period`."""
+    ends and returns its convergence measure [mm] for `Period`; `new_shape(old, new)`
+    when a pending shape takes over."""
 
     def __init__(self, shape: PulseShape, dt: float, horizon: int,
-                 new_period: Callable[[], float] = lambda: float("nan")):
+                 new_period: Callable[[], float] = lambda: float("nan"),
+                 new_shape: Callable[[PulseShape, PulseShape], None] = lambda old, new: None):
         self.shape, self.dt, self.N, self.new_period = shape, dt, horizon, new_period
+        self.new_shape = new_shape
         self.pending: PulseShape | None = None
         self.on_period: Callable[[Period], None] | None = None
         self._r = np.zeros(horizon)
@@ -80,6 +83,8 @@ class PulseReference:
             if self.on_period is not None:
                 self.on_period(Period(self.beats, self.k_trig * self.dt, t, self.shape, conv))
         if self.pending is not None:
+            if self.pending != self.shape:
+                self.new_shape(self.shape, self.pending)
             self.shape, self.pending = self.pending, None
         self.k_trig = self.k
         self.beats += 1
@@ -127,6 +132,9 @@ class Strategy:
         """A beat ended: its convergence measure [mm] (nan: no memory)."""
         return float("nan")
 
+    def new_shape(self, old: PulseShape, new: PulseShape) -> None:
+        """The next pulse has a new shape."""
+
     def summary(self) -> dict:
         return {}
 
@@ -152,7 +160,34 @@ class PIDStrategy(Strategy):
         return self.pid.step(r_now, pos), 1
 
 
-class MPCStrategy(Strategy):
+class _DeviationMPC(Strategy):
+    """The condensed MPC on the identified model, in the model's deviation variables:
+    position, reference and limits less the operating point's position, current less its
+    holding current (both zero for a model without an operating point)."""
+
+    def __init__(self, model: IdentifiedModel, horizon: int, limits: Limits, solver: str):
+        self.y_op, self.u_op = model.op_position_mm, model.op_current_a
+        self.limits = limits
+        shifted = Limits(pos=tuple(v - self.y_op for v in limits.pos), vel=limits.vel,
+                         u=tuple(v - self.u_op for v in limits.u))
+        self.mpc = CondensedMPC(model.A, model.B.ravel(), horizon, shifted, solver=solver)
+        self._r = np.zeros(horizon)
+
+    def set_floor(self, floor_mm: float | None) -> None:
+        """The lowest position the plan may reach (soft, like the position limit; None:
+        the limit itself)."""
+        lo = self.limits.pos[0] if floor_mm is None else max(self.limits.pos[0], floor_mm)
+        self.mpc.limits = replace(self.mpc.limits, pos=(lo - self.y_op, self.mpc.limits.pos[1]))
+
+    def preview(self, ref: PulseReference, phase: int) -> np.ndarray:
+        np.subtract(ref.preview(phase), self.y_op, out=self._r)
+        return self._r
+
+    def x0(self, baseline_mm: float) -> np.ndarray:
+        return np.array([baseline_mm - self.y_op, 0.0])
+
+
+class MPCStrategy(_DeviationMPC):
     """The MPC with a state observer and the identified nominal input bias, fixed."""
 
     kind = "mpc"
@@ -160,26 +195,25 @@ class MPCStrategy(Strategy):
     def __init__(self, model: IdentifiedModel, baseline_mm: float, horizon: int = 15,
                  limits: Limits = Limits(), state_poles: Sequence[float] = (0.5, 0.55),
                  solver: str = "daqp"):
-        A, B, C = model.A, model.B.ravel(), model.C.ravel()
-        self.mpc = CondensedMPC(A, B, horizon, limits, solver=solver)
+        super().__init__(model, horizon, limits, solver)
         bias = model.bias_at(baseline_mm)
-        self.obs = StateObserver(A, B, C, state_poles, bias)
+        self.obs = StateObserver(model.A, model.B.ravel(), model.C.ravel(), state_poles, bias)
         d = np.full(horizon, bias)  # the bias over the horizon: its effect is constant
         self._w = (self.mpc.gam_p @ d, self.mpc.gam_v @ d)
 
     def reset(self, baseline_mm: float) -> None:
-        self.obs.reset(np.array([baseline_mm, 0.0]))
+        self.obs.reset(self.x0(baseline_mm))
 
     def command(self, pos, phase, r_now, ref):
-        cmd, status = self.mpc.solve(self.obs.x, ref.preview(phase), *self._w)
-        self.obs.update(cmd, pos)
-        return cmd, status
+        du, status = self.mpc.solve(self.obs.x, self.preview(ref, phase), *self._w)
+        self.obs.update(du, pos - self.y_op)
+        return du + self.u_op, status
 
     def summary(self) -> dict:
         return {"qp_failures": self.mpc.failures}
 
 
-class OffsetFreeStrategy(Strategy):
+class OffsetFreeStrategy(_DeviationMPC):
     """The MPC with a disturbance observer and (optionally) the periodic memory of d_hat."""
 
     kind = "offset_free_mpc"
@@ -187,45 +221,64 @@ class OffsetFreeStrategy(Strategy):
     def __init__(self, model: IdentifiedModel, baseline_mm: float, dt: float, horizon: int = 15,
                  limits: Limits = Limits(), disturbance: str = "input",
                  observer_poles: Sequence[float] = (0.1, 0.15, 0.2), periodic_memory: bool = True,
-                 memory_lag: int = 2, memory_gain: float = 0.5, solver: str = "daqp"):
+                 memory_lag: int = 2, memory_gain: float = 0.5, solver: str = "daqp",
+                 memory_on_change: str = "reshape", undershoot_mm: float | None = None,
+                 trough_mm: float | None = None):
+        super().__init__(model, horizon, limits, solver)
         A, B, C = model.A, model.B.ravel(), model.C.ravel()
-        self.mpc = CondensedMPC(A, B, horizon, limits, solver=solver)
         self.dm = DisturbanceModel.of(disturbance, B)
         self.detect_sv = detectability(A, C, self.dm)
         self.obs = Observer(A, B, C, self.dm, observer_poles)
-        self.d_nominal = model.bias_at(baseline_mm)  # the estimate starts at the identified bias
         self.d_unit = "A" if disturbance == "input" else "mm"
-        # The convergence measure in mm: an input disturbance (A) through the model's
-        # static gain C (I - A)^-1 B, so that epsilon = 0.01 mm means the same for both.
-        self.mm_per_unit = 1.0
+        self.gain_mm_per_a = model.static_gain_mm_per_a
+        self.bias = model.bias_at(baseline_mm)
+        self.dt, self.periodic, self.memory_lag = dt, periodic_memory, memory_lag
+        if memory_on_change not in ("reshape", "keep", "clear"):
+            raise ValueError(f"memory_on_change must be reshape, keep or clear, "
+                             f"got '{memory_on_change}'")
+        self.on_change = memory_on_change
+        self.undershoot = undershoot_mm
+        self._floor(baseline_mm if trough_mm is None else trough_mm)
+        # How a disturbance moves the predicted position: the convergence measure in mm.
         if disturbance == "input":
-            self.mm_per_unit = float(abs(C @ np.linalg.solve(np.eye(2) - A, B)))
-        self.periodic, self.memory_lag = periodic_memory, memory_lag
-        self.memory = DisturbanceMemory(capacity=int(round(3.0 / dt)), gain=memory_gain)
+            effect = [C @ np.linalg.matrix_power(A, j) @ B for j in range(int(round(1.0 / dt)))]
+        else:
+            effect = [1.0]
+        self.memory = DisturbanceMemory(int(round(3.0 / dt)), memory_gain, effect)
         self._d = np.zeros(horizon)
 
     def reset(self, baseline_mm: float) -> None:
-        self.memory = DisturbanceMemory(capacity=self.memory.capacity, gain=self.memory.gain)
-        self.obs.reset(np.array([baseline_mm, 0.0]))
-        if self.dm.kind == "input":
-            self.obs.z[-1] = self.d_nominal
+        self.memory.clear()
+        self.obs.z[:] = self.steady_state(baseline_mm)
 
     def command(self, pos, phase, r_now, ref):
-        r = ref.preview(phase)
+        r = self.preview(ref, phase)
         d_now = self.obs.d
         if self.periodic and phase >= 0:
             self.memory.predict(phase, self.mpc.N, ref.period_ticks(), self._d, d_now)
         else:
             self._d[:] = d_now
         if self.dm.kind == "output":
-            cmd, status = self.mpc.solve(self.obs.x, r, self._d, None)
+            du, status = self.mpc.solve(self.obs.x, r, self._d, None)
         else:
-            cmd, status = self.mpc.solve(self.obs.x, r, self.mpc.gam_p @ self._d,
-                                         self.mpc.gam_v @ self._d)
-        self.obs.update(cmd, pos)
+            du, status = self.mpc.solve(self.obs.x, r, self.mpc.gam_p @ self._d,
+                                        self.mpc.gam_v @ self._d)
+        self.obs.update(du, pos - self.y_op)
         if self.periodic and phase >= 0:
             self.memory.record(phase - self.memory_lag, self.obs.d)
-        return cmd, status
+        return du + self.u_op, status
+
+    def steady_state(self, baseline_mm: float) -> np.ndarray:
+        """[x; d] at rest at the baseline with the identified bias: both disturbance forms
+        start from the same steady state of the model. The input form holds x at the
+        baseline with d = bias; the output form has x where the same current puts the
+        model, and d makes up the rest of the baseline (G0 bias)."""
+        x = self.x0(baseline_mm)
+        if self.dm.kind == "input":
+            return np.append(x, self.bias)
+        u = x[0] / self.gain_mm_per_a - self.bias  # the current that holds the baseline
+        x = np.linalg.solve(np.eye(2) - self.obs.Aa[:2, :2], self.obs.Ba[:2] * u)
+        return np.append(x, baseline_mm - self.y_op - x[0])
 
     @property
     def d_hat(self) -> float:
@@ -233,16 +286,32 @@ class OffsetFreeStrategy(Strategy):
 
     @property
     def convergence_mm(self) -> float:
-        return self.memory.convergence * self.mm_per_unit
+        return self.memory.convergence
 
     def new_period(self) -> float:
-        return self.memory.new_period() * self.mm_per_unit if self.periodic else float("nan")
+        return self.memory.new_period() if self.periodic else float("nan")
+
+    def _floor(self, trough_mm: float) -> None:
+        self.set_floor(None if self.undershoot is None else trough_mm - self.undershoot)
+
+    def new_shape(self, old: PulseShape, new: PulseShape) -> None:
+        """Adapt the memory to the new pulse: delayed by the change of delay, its
+        deviation from rest scaled by the ratio of the magnitudes ('reshape'); or
+        cleared, or kept as it is (the paper: it is one beat out of date)."""
+        self._floor(new.trough_mm)
+        if self.on_change == "clear":
+            self.memory.clear()
+        elif self.on_change == "reshape":
+            shift = int(round((new.delay_s - old.delay_s) / self.dt))
+            # Scaled down only: scaling up a small pulse's memory amplifies its noise.
+            scale = min(new.magnitude_mm / old.magnitude_mm, 1.0) if old.magnitude_mm > 0 else 1.0
+            self.memory.reshape(shift, scale)
 
     def summary(self) -> dict:
         conv = self.memory.convergence
         return {"qp_failures": self.mpc.failures, "disturbance_model": self.dm.kind,
                 "periodic_memory": self.periodic, "detectability_sv": self.detect_sv,
-                "last_convergence_mm": conv * self.mm_per_unit if np.isfinite(conv) else None}
+                "last_convergence_mm": conv if np.isfinite(conv) else None}
 
 
 # --------------------------------------------------------------------------- controller
@@ -260,7 +329,7 @@ class TrackingController(Controller):
                  measurements: Sequence[str] = ("Motor.position", "Phantom.ecg"),
                  actuator: str = "Motor.current"):
         self.strategy, self.dt = strategy, dt
-        self.ref = PulseReference(shape, dt, horizon, strategy.new_period)
+        self.ref = PulseReference(shape, dt, horizon, strategy.new_period, strategy.new_shape)
         self.measurements = list(measurements)
         self.measurement_units = dict(zip(self.measurements, ("mm", "mV")))
         self.actuators = [actuator]

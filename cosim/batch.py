@@ -28,7 +28,7 @@ from pathlib import Path
 
 from .recorder import open_run, run_status
 from .scenario import load_scenario
-from .supervisor import DEFAULT_GRACE_S, StopRequest, fmu_sha256s, scenario_digest
+from .supervisor import DEFAULT_GRACE_S, POST_MORTEM_TIMEOUT_S, StopRequest, fmu_sha256s
 
 QUIET = {"ICPWB_QUIET": "1"}  # per-iteration lines of parallel runs would interleave
 
@@ -90,7 +90,7 @@ def recorded(item: RunItem) -> dict | None:
         with open_run(h5) as f:
             file_digest = f.attrs.get("scenario_sha256")
             file_fmus = json.loads(f.attrs.get("fmu_sha256", "null"))
-        digest = scenario_digest(loaded)
+        digest = loaded.digest()
         if file_digest != digest or summary.get("scenario_sha256", digest) != digest:
             return None
         if file_fmus != fmu_sha256s(loaded):
@@ -238,12 +238,18 @@ def _run_local(todo, jobs, stop, emit, watchdog_s, grace_s) -> None:
                for i in range(min(jobs, len(todo)))]
     for t in threads:
         t.start()
-    # The main thread only waits with timeouts, so that signal handlers run at once.
-    while any(t.is_alive() for t in threads) or not done.empty():
-        try:
-            emit(done.get(timeout=0.1))
-        except queue.Empty:
-            pass
+    try:
+        # The main thread only waits with timeouts, so that signal handlers run at once.
+        while any(t.is_alive() for t in threads) or not done.empty():
+            try:
+                emit(done.get(timeout=0.1))
+            except queue.Empty:
+                pass
+    except BaseException:  # e.g. on_result raised: stop the runs, leave none running
+        stop.set(signal.SIGTERM)
+        for t in threads:
+            t.join(grace_s + POST_MORTEM_TIMEOUT_S + 15.0)
+        raise
 
 
 def _run_dask(todo, jobs, address, stop, emit, watchdog_s, grace_s) -> None:
@@ -284,7 +290,13 @@ def _run_dask(todo, jobs, address, stop, emit, watchdog_s, grace_s) -> None:
                                            "the Dask task did not end after the stop"))
                         pending.clear()
                     time.sleep(0.1)
-            finally:
+            except BaseException:  # e.g. on_result raised: the running tasks must stop too
+                try:
+                    var.set([int(signal.SIGTERM), max(1, stop.count + 1)])
+                except Exception:
+                    pass
+                raise
+            else:
                 try:
                     var.delete()
                 except Exception:

@@ -6,7 +6,6 @@ what the metrics, the `/beats` table, the calibration checks and the learning co
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import find_peaks
 
 
 def mean_and_amplitude(p: np.ndarray) -> tuple[float, float]:
@@ -17,6 +16,8 @@ def mean_and_amplitude(p: np.ndarray) -> tuple[float, float]:
 
 def r_peaks(time: np.ndarray, ecg: np.ndarray, min_rr_s: float = 0.3) -> np.ndarray:
     """Offline R-peak times of a recorded ECG (for per-beat tables, not for control)."""
+    from scipy.signal import find_peaks  # scipy.signal costs ~0.5 s to import: only here
+
     if ecg.size < 3 or not np.isfinite(ecg).all() or np.ptp(ecg) == 0:
         return np.empty(0)
     dt = float(np.median(np.diff(time)))

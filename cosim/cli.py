@@ -92,7 +92,8 @@ def print_summary(s: dict) -> None:
 
 
 def cmd_run(args) -> int:
-    from .runner import RunFailed, run_scenario, with_seed
+    from .runner import RunFailed, with_seed
+    from .supervisor import run_supervised
 
     loaded = load_scenario(args.scenario or DEFAULT_SCENARIO)
     runs = loaded.expand()
@@ -101,8 +102,8 @@ def cmd_run(args) -> int:
     loaded = with_seed(runs[0][1], args.seed)
     bar, update = _progress_bar(loaded.scenario.duration, loaded.scenario.name)
     try:
-        summary = run_scenario(loaded, Path(args.out) if args.out else None, progress=update,
-                               say=None if args.quiet else _say)
+        summary = run_supervised(loaded, Path(args.out) if args.out else None, progress=update,
+                                 say=None if args.quiet else _say)
     except RunFailed as exc:
         bar.close()
         print_summary(exc.summary)
@@ -141,7 +142,8 @@ def cmd_batch(args) -> int:
     if bad:
         print(f"icpwb: error: {len(bad)} run(s) did not complete: "
               + ", ".join(r.name for r in bad), file=sys.stderr)
-        return EXIT_FAILED
+        stopped = any(r.status in ("interrupted", "cancelled") for r in bad)
+        return EXIT_INTERRUPTED if stopped else EXIT_FAILED
     return 0
 
 

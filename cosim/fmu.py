@@ -1,8 +1,13 @@
-"""One FMI 2.0 Co-Simulation FMU, loaded once, with its interface checked by name.
+"""One FMU, loaded once, with its interface checked by name; `load_fmu` picks the kind.
 
-Loading goes through fmpy (model description, extraction, FMU2Slave). The stepping
-path uses the raw ctypes entry points with preallocated arrays, so that a step does no
-name lookups and no allocations; statuses are checked here instead of in fmpy.
+`FMUInstance` is an FMI 2.0 Co-Simulation FMU. Loading goes through fmpy (model
+description, extraction, FMU2Slave). The stepping path uses the raw ctypes entry points
+with preallocated arrays, so that a step does no name lookups and no allocations;
+statuses are checked here instead of in fmpy. FMI 3.0 Co-Simulation lives in
+`cosim.fmi3`, Model Exchange (FMI 2.0 and 3.0, integrated by the master) in `cosim.me`;
+all offer the same interface (`var`, `require`, `set_start`, `initialise`,
+`exit_initialisation`, `port`, `do_step`, `close`). Variable types on the bus are in
+`cosim.fmi_types`, units in `cosim.units`.
 """
 from __future__ import annotations
 
@@ -20,6 +25,10 @@ from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.logging import addLoggerProxy
+
+from . import fmi_types
+from .fmi_types import REAL, PortGroup, PortSpec, TypedPort, check_value
+from .units import UnitDef, fmu_units
 
 _LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 FMI2_OK, FMI2_WARNING = 0, 1
@@ -69,13 +78,21 @@ class MessageLog:
 
     @classmethod
     def _log(cls, env, instance, status, category, message) -> None:
+        cls._store(cls._routes.get(instance), status, message)
+
+    @classmethod
+    def _store(cls, target: "MessageLog | None", status: int, message) -> None:
         label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
         cls.seq += 1
-        entry = (cls.seq, f"[{label}] {message.decode(errors='replace')}")
-        target = cls._routes.get(instance)
+        text = message.decode(errors="replace") if isinstance(message, bytes) else str(message)
+        entry = (cls.seq, f"[{label}] {text}")
         box, keep = (target.messages, target.keep) if target is not None else (cls._unrouted, 50)
         box.append(entry)
         del box[:-keep]
+
+    def add(self, status: int, message) -> None:
+        """A message this instance logged (FMI 3 loggers are per instance)."""
+        MessageLog._store(self, status, message)
 
     def last(self, since: int = 0) -> str:
         """The last message logged after sequence number `since` (this instance's first)."""
@@ -101,41 +118,216 @@ INT32 = (-2**31, 2**31 - 1)
 
 def _typed(v: "VarInfo", value) -> tuple[str, object] | str:
     """(setter kind, value) for a start value of variable v, or why it does not fit."""
-    if v.type in ("Integer", "Enumeration"):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
-                (isinstance(value, float) and not value.is_integer()):
-            return f"{v.type} variable needs a whole number"
-        if not INT32[0] <= value <= INT32[1]:
-            return f"out of the Integer range {INT32[0]}..{INT32[1]}"
-        return v.type, int(value)
-    if v.type == "Boolean":
-        return ("Boolean", value) if isinstance(value, bool) else "Boolean variable needs true or false"
-    if v.type == "String":
-        return ("String", value) if isinstance(value, str) else "String variable needs text"
-    if isinstance(value, str):  # YAML 1.1 reads 1.0e7 (no exponent sign) as text
-        try:
-            value = float(value)
-        except ValueError:
-            return f"{v.type} variable needs a number"
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return f"{v.type} variable needs a number"
-    if not math.isfinite(value):
-        return f"{v.type} variable needs a finite number"
-    return "Real", float(value)
+    return check_value(v, value)
 
 
 @dataclass(frozen=True)
 class VarInfo:
     name: str
     vr: int
-    type: str
+    type: str  # as the model description says: Real, Integer, ... (FMI 2); Float64, Int8, ... (FMI 3)
     causality: str
     variability: str
     unit: str | None
+    declared: str | None = None  # the declared type's name (Enumerations)
+    items: tuple[tuple[str, int], ...] = ()  # Enumeration items (name, value)
+    shape: tuple[int, ...] | None = None  # FMI 3 arrays
+    fmi3: bool = False
+    initial: str | None = None
+    start: str | None = None
+    description: str | None = None
+
+    @property
+    def kind(self) -> str:
+        return fmi_types.kind(self.type)
 
 
-class FMUInstance:
-    """A loaded and instantiated FMU; `name` is the instance name used in messages."""
+def var_infos(md) -> dict[str, VarInfo]:
+    fmi3 = md.fmiVersion.startswith("3.")
+    out = {}
+    for v in md.modelVariables:
+        dt = v.declaredType
+        items = tuple((it.name, int(it.value)) for it in (dt.items if dt is not None else []))
+        shape = tuple(int(d.start) if d.start is not None else -1 for d in v.dimensions) \
+            if v.dimensions else None
+        out[v.name] = VarInfo(v.name, v.valueReference, v.type, v.causality, v.variability,
+                              v.unit or (dt.unit if dt is not None else None),
+                              dt.name if dt is not None else None, items, shape, fmi3,
+                              v.initial, v.start, v.description)
+    return out
+
+
+class FMUBase:
+    """What every kind of FMU instance shares: its variables, units and messages."""
+
+    name: str
+    path: Path
+    description: object
+    variables: dict[str, VarInfo]
+    log: "MessageLog"
+    fmi_version = "2.0"
+    interface = "CoSimulation"
+    fixed_step: float | None = None  # a communication step must be a multiple of this
+
+    @property
+    def label(self) -> str:
+        return f"FMI {self.fmi_version} {'CS' if self.interface == 'CoSimulation' else 'ME'}"
+
+    def _load_description(self, md) -> None:
+        self.description = md
+        self.variables = var_infos(md)
+        self.units = fmu_units(md)
+
+    def unit_def(self, name: str) -> UnitDef | None:
+        """The definition of variable `name`'s unit (None: it declares no unit)."""
+        u = self.var(name).unit
+        if not u:
+            return None
+        return self.units.get(u) or UnitDef(u, None)
+
+    def var(self, name: str) -> VarInfo:
+        try:
+            return self.variables[name]
+        except KeyError:
+            raise FMUError(f"{self.name} ({self.path.name}): no variable '{name}'") from None
+
+    def where(self, name: str) -> str:
+        return f"{self.name} ({self.path.name}): variable '{name}'"
+
+    def require(self, name: str, causality: set[str], unit: str | None = None,
+                type_: str | None = "Real") -> VarInfo:
+        """Check one connected variable; raise a one-line FMUError naming what is wrong.
+        type_: the kind it must be (Real, Integer, ...), or None for any kind the bus carries."""
+        v = self.var(name)
+        where = self.where(name)
+        if v.causality not in causality:
+            raise FMUError(f"{where} has causality '{v.causality}', expected {' or '.join(sorted(causality))}")
+        if type_ is None:
+            why = fmi_types.on_bus(v)
+            if why:
+                raise FMUError(f"{where} is {v.type}: {why}")
+        elif v.type != type_ and v.kind != type_:
+            raise FMUError(f"{where} is {v.type}, expected {type_}")
+        if unit is not None and (v.unit or "") != unit:
+            raise FMUError(f"{where} has unit '{v.unit or ''}', expected '{unit}'")
+        return v
+
+    def log_seq(self) -> int:
+        return MessageLog.seq
+
+    def step_error(self, what: str, seq: int | None) -> "FMUStepError":
+        said = self.log.last(seq) if seq is not None else ""
+        return FMUStepError(f"{self.name}: {what}" + (f": {said}" if said else ""))
+
+    def port_specs(self) -> dict[str, PortSpec]:
+        raise NotImplementedError
+
+    def port_key(self, v: VarInfo) -> str:
+        """Which getter/setter carries variable v (outputs of one key are contiguous)."""
+        return "Real" if v.kind == REAL and v.type in ("Real", "Float64") else v.type
+
+    def port(self, names: list[str], values: np.ndarray | None = None, prep=None):
+        """A port over `names` (grouped by port_key, Reals first); `values` (float64)
+        aliases the caller's memory. Plain Real FMI 2 ports are the fast RealPort."""
+        if values is None:
+            values = np.zeros(max(len(names), 1))
+        specs = self.port_specs()
+        keys = [self.port_key(self.var(n)) for n in names]
+        if prep is None and all(k == "Real" for k in keys) and isinstance(self, FMUInstance):
+            return RealPort(self, [self.var(n).vr for n in names], values)
+        ports, start = [], 0
+        while start < len(names):
+            end = start
+            while end < len(names) and keys[end] == keys[start]:
+                end += 1
+            if keys[start] in keys[:start]:
+                raise ValueError(f"port variables of {keys[start]} are not contiguous: {names}")
+            ports.append(TypedPort(self, specs[keys[start]], [self.var(n).vr for n in names[start:end]],
+                                   values[start:end]))
+            start = end
+        return PortGroup(self, ports, values[: len(names)], prep, names)
+
+    def real_port(self, names: list[str], buffer: np.ndarray | None = None):
+        return self.port(names, buffer)
+
+    def _set_values(self, setters: dict, values: dict) -> None:
+        """Parameters and start values, checked against the declared type: 2.7 is no
+        Integer, true no Real, and nothing is rounded."""
+        for name, value in values.items():
+            v = self.var(name)
+            seq = MessageLog.seq
+            if v.causality not in ("parameter", "input", "structuralParameter") and v.variability == "constant":
+                raise FMUError(f"{self.name}: '{name}' is a constant and cannot be set")
+            if v.shape:
+                raise FMUError(f"{self.where(name)} is an array: array variables are not supported")
+            checked = check_value(v, value)
+            if isinstance(checked, str):
+                raise FMUError(f"{self.name} ({self.path.name}): parameter '{name}' = {value!r}: "
+                               f"{checked}")
+            kind, value = checked
+            setter = setters.get(v.type) or setters.get(kind)
+            if setter is None:
+                raise FMUError(f"{self.where(name)} is {v.type}: it cannot be set")
+            try:
+                setter([v.vr], [value])
+            except Exception:
+                raise FMUError(f"{self.name}: cannot set '{name}' = {value}: {self.log.last(seq)}") from None
+
+
+def load_fmu(path: Path | str, name: str | None = None, interface: str = "auto",
+             solver=None) -> FMUBase:
+    """The right instance for an FMU file: FMI 2.0 or 3.0, Co-Simulation, or Model
+    Exchange integrated by the master (`interface`: auto (CS when offered), cs, me;
+    `solver`: the Model Exchange solver settings)."""
+    path = Path(path)
+    md = read_description(path)
+    cs, me = md.coSimulation is not None, md.modelExchange is not None
+    if md.fmiVersion not in ("2.0",) and not md.fmiVersion.startswith("3."):
+        raise FMUError(f"{path}: FMI {md.fmiVersion} FMU; the master runs FMI 2.0 and 3.0 FMUs")
+    if interface == "cs" and not cs:
+        raise FMUError(f"{path}: the FMU offers no Co-Simulation interface (interface: cs)")
+    if interface == "me" and not me:
+        raise FMUError(f"{path}: the FMU offers no Model Exchange interface (interface: me)")
+    if not cs and not me:
+        raise FMUError(f"{path}: the FMU offers neither Co-Simulation nor Model Exchange "
+                       f"(scheduled execution is not supported)")
+    use_me = interface == "me" or (interface == "auto" and not cs)
+    if solver is not None and not use_me:
+        raise FMUError(f"{path}: solver settings apply to Model Exchange only; this FMU is "
+                       f"run through its Co-Simulation interface (set interface: me to integrate it)")
+    if use_me:
+        from .me import MEInstance
+
+        return MEInstance(path, name, md, solver)
+    if md.fmiVersion.startswith("3."):
+        from .fmi3 import FMU3Instance
+
+        return FMU3Instance(path, name, md)
+    return FMUInstance(path, name)
+
+
+def read_description(path: Path):
+    """The validated model description of an FMU file; one-line FMUErrors otherwise."""
+    path = Path(path)
+    if not path.is_file():
+        raise FMUError(f"{path}: no such FMU file")
+    if not zipfile.is_zipfile(path):
+        raise FMUError(f"{path}: not an FMU (the file is not a zip archive)")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:
+        raise FMUError(f"{path}: unreadable modelDescription.xml ({exc})".splitlines()[0]) from None
+    if md.fmiVersion == "1.0" or not (md.fmiVersion == "2.0" or md.fmiVersion.startswith("3.")):
+        raise FMUError(f"{path}: FMI {md.fmiVersion} FMU; the master runs FMI 2.0 and 3.0 FMUs")
+    try:
+        return read_model_description(str(path))
+    except Exception as exc:
+        raise FMUError(f"{path}: invalid modelDescription.xml ({exc})".splitlines()[0]) from None
+
+
+class FMUInstance(FMUBase):
+    """A loaded and instantiated FMI 2.0 Co-Simulation FMU; `name` is the instance name
+    used in messages."""
 
     def __init__(self, path: Path | str, name: str | None = None):
         path = Path(path)
@@ -157,12 +349,8 @@ class FMUInstance:
             raise FMUError(f"{path}: invalid modelDescription.xml ({exc})".splitlines()[0]) from None
         self.path = path
         self.name = name or md.modelName
-        self.description = md
+        self._load_description(md)
         self.sha256 = sha256(path)
-        self.variables = {v.name: VarInfo(v.name, v.valueReference, v.type, v.causality,
-                                          v.variability, v.unit or (v.declaredType.unit
-                                                                    if v.declaredType else None))
-                          for v in md.modelVariables}
         self._unzipped = extract(str(path))
         try:
             self.log = MessageLog(self.name)
@@ -186,48 +374,33 @@ class FMUInstance:
             f.restype = c_int
         self._do_step.argtypes = [c_void_p, c_double, c_double, c_int]
         self._do_step.restype = c_int
+        self._specs = None
         self._closed = False
-
-    # -- interface ---------------------------------------------------------------
-    def var(self, name: str) -> VarInfo:
-        try:
-            return self.variables[name]
-        except KeyError:
-            raise FMUError(f"{self.name} ({self.path.name}): no variable '{name}'") from None
-
-    def require(self, name: str, causality: set[str], unit: str | None = None,
-                type_: str = "Real") -> VarInfo:
-        """Check one connected variable; raise a one-line FMUError naming what is wrong."""
-        v = self.var(name)
-        where = f"{self.name} ({self.path.name}): variable '{name}'"
-        if v.causality not in causality:
-            raise FMUError(f"{where} has causality '{v.causality}', expected {' or '.join(sorted(causality))}")
-        if v.type != type_:
-            raise FMUError(f"{where} is {v.type}, expected {type_}")
-        if unit is not None and (v.unit or "") != unit:
-            raise FMUError(f"{where} has unit '{v.unit or ''}', expected '{unit}'")
-        return v
 
     # -- set-up (fmpy's checked calls; not in the hot path) ----------------------
     def set_start(self, values: dict[str, float | int | bool | str]) -> None:
         """Parameters and start values, before initialisation, checked against the
         declared type: 2.7 is no Integer, true no Real, and nothing is rounded."""
-        for name, value in values.items():
-            v = self.var(name)
-            seq = MessageLog.seq
-            if v.causality not in ("parameter", "input") and v.variability == "constant":
-                raise FMUError(f"{self.name}: '{name}' is a constant and cannot be set")
-            checked = _typed(v, value)
-            if isinstance(checked, str):
-                raise FMUError(f"{self.name} ({self.path.name}): parameter '{name}' = {value!r}: "
-                               f"{checked}")
-            kind, value = checked
-            try:
-                {"Integer": self.slave.setInteger, "Enumeration": self.slave.setInteger,
-                 "Boolean": self.slave.setBoolean, "String": self.slave.setString,
-                 "Real": self.slave.setReal}[kind]([v.vr], [value])
-            except Exception:
-                raise FMUError(f"{self.name}: cannot set '{name}' = {value}: {self.log.last(seq)}") from None
+        sl = self.slave
+        self._set_values({"Integer": sl.setInteger, "Enumeration": sl.setInteger,
+                          "Boolean": sl.setBoolean, "String": sl.setString, "Real": sl.setReal},
+                         values)
+
+    def port_specs(self) -> dict[str, PortSpec]:
+        if self._specs is None:
+            dll, vp, sz, P, cu = self.slave.dll, c_void_p, c_size_t, ctypes.POINTER, c_uint
+            specs = {}
+            for key, fn, ct, dt in (("Real", "Real", c_double, "f8"), ("Integer", "Integer", c_int, "i4"),
+                                    ("Enumeration", "Integer", c_int, "i4"),
+                                    ("Boolean", "Boolean", c_int, "i4")):
+                g = fmi_types.bind(dll, f"fmi2Get{fn}", [vp, P(cu), sz, P(ct)])
+                st = fmi_types.bind(dll, f"fmi2Set{fn}", [vp, P(cu), sz, P(ct)])
+                specs[key] = PortSpec(g, st, ct, dt, False, label=fn)
+            self._specs = specs
+        return self._specs
+
+    def port_key(self, v: VarInfo) -> str:
+        return "Integer" if v.type == "Enumeration" else v.type
 
     def initialise(self, start_time: float = 0.0) -> None:
         seq = MessageLog.seq
@@ -245,9 +418,6 @@ class FMUInstance:
             raise FMUError(f"{self.name}: initialisation failed: {self.log.last(seq)}") from None
 
     # -- hot path ----------------------------------------------------------------
-    def real_port(self, names: list[str], buffer: np.ndarray | None = None) -> "RealPort":
-        return RealPort(self, [self.var(n).vr for n in names], buffer)
-
     def do_step(self, t: float, h: float) -> None:
         seq = MessageLog.seq
         status = self._do_step(self._comp, t, h, 1)

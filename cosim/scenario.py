@@ -14,7 +14,11 @@ import re
 from pathlib import Path
 from typing import Annotated, Any
 
+from dataclasses import dataclass
+
 import yaml
+from typing import Literal
+
 from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, StrictBool,
                       StrictInt, StrictStr, ValidationError, field_validator, model_validator)
 
@@ -63,10 +67,74 @@ def split_channel(channel: str) -> tuple[str, str]:
     return fmu, var
 
 
+# Strict types: the FMU's declared type decides later (2.7 is no Integer, true no Real).
+Value = StrictBool | StrictInt | Finite | StrictStr
+
+
+class SolverSpec(Strict):
+    """How the master integrates a Model Exchange FMU (cosim.me)."""
+
+    method: Literal["cvode", "euler", "rk4"] = "cvode"
+    rtol: Number = Field(1e-6, gt=0.0, lt=1.0)
+    atol: Number | None = Field(None, gt=0.0, description="default: rtol x each state's nominal")
+    max_step: Number | None = Field(None, gt=0.0, description="cvode: largest internal step [s]")
+    step: Number | None = Field(None, gt=0.0, description="euler, rk4: sub-step [s] (default: "
+                                                             "the communication step)")
+
+    @model_validator(mode="after")
+    def _fits_method(self):
+        if self.method == "cvode" and self.step is not None:
+            raise ValueError("step applies to the fixed-step methods (euler, rk4); cvode takes "
+                             "max_step")
+        if self.method != "cvode" and (self.max_step is not None or self.atol is not None):
+            raise ValueError(f"max_step and atol apply to cvode; {self.method} takes step")
+        return self
+
+
 class FMUSpec(Strict):
     path: str = Field(description="FMU file, relative to the scenario file, or builtin:<Model>")
-    # Strict types: the FMU's declared type decides later (2.7 is no Integer, true no Real).
-    parameters: dict[str, StrictBool | StrictInt | Finite | StrictStr] = Field(default_factory=dict)
+    parameters: dict[str, Value] = Field(default_factory=dict)
+    interface: Literal["auto", "cs", "me"] = Field(
+        "auto", description="cs: Co-Simulation, me: Model Exchange integrated by the master, "
+                            "auto: Co-Simulation when the FMU offers it")
+    solver: SolverSpec | None = Field(None, description="Model Exchange only")
+
+
+class ConnectionSpec(Strict):
+    """A connection written as a mapping: `{from: A.x, to: B.y, round: nearest}`; the value
+    becomes factor * x + offset (in the source's unit) before any unit conversion."""
+
+    from_: str = Field(alias="from")
+    to: str
+    round: Literal["nearest", "floor", "ceil", "truncate"] | None = Field(
+        None, description="how a Real output feeds an Integer input")
+    factor: Finite = 1.0
+    offset: Finite = 0.0
+
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+    @field_validator("from_", "to")
+    @classmethod
+    def _ends(cls, v: str) -> str:
+        return _channel(v)
+
+    def text(self) -> str:
+        return f"{self.from_} -> {self.to}"
+
+
+@dataclass(frozen=True)
+class Link:
+    """One connection, whichever way it was written."""
+
+    src: str
+    dst: str
+    round: str | None = None
+    factor: float = 1.0
+    offset: float = 0.0
+
+    @property
+    def text(self) -> str:
+        return f"{self.src} -> {self.dst}"
 
 
 class Limit(Strict):
@@ -98,13 +166,17 @@ DEFAULT_LIMITS = {
 
 class PlantSpec(Strict):
     fmus: dict[str, FMUSpec] = Field(min_length=1, description="stepped in this order")
-    connections: list[str] = Field(default_factory=list)
-    communication_step: Number = Field(0.001, gt=0.0, le=0.1)
-    inputs: dict[str, Finite] = Field(default_factory=dict, description="constant inputs")
+    connections: list[str | ConnectionSpec] = Field(default_factory=list)
+    # checked against the duration and each FMU's capabilities (Scenario, cosim.interface)
+    communication_step: Number = Field(0.001, gt=0.0)
+    inputs: dict[str, Value] = Field(default_factory=dict, description="constant inputs, "
+                                     "in the FMU's unit and type")
     noise: dict[str, Finite] = Field(default_factory=dict, description="measurement noise std")
     limits: dict[str, Limit | None] = Field(default_factory=dict,
                                             description="added to / overriding the role defaults")
     record: list[str] | None = None
+    watchdog_s: Number = Field(60.0, gt=0.0, description="wall seconds an FMU call or "
+                               "controller tick may take before the run is ended")
 
     @field_validator("fmus")
     @classmethod
@@ -116,8 +188,10 @@ class PlantSpec(Strict):
 
     @field_validator("connections")
     @classmethod
-    def _connections(cls, v: list[str]) -> list[str]:
+    def _connections(cls, v: list) -> list:
         for c in v:
+            if isinstance(c, ConnectionSpec):
+                continue
             m = _CONNECTION.match(c) if isinstance(c, str) else None
             if not m:
                 raise ValueError(f"connection '{c}' is not of the form 'A.out -> B.in'")
@@ -126,7 +200,7 @@ class PlantSpec(Strict):
 
     @field_validator("inputs", "noise")
     @classmethod
-    def _keys_are_channels(cls, v: dict[str, float]) -> dict[str, float]:
+    def _keys_are_channels(cls, v: dict) -> dict:
         for k in v:
             _channel(k)
         return v
@@ -147,19 +221,25 @@ class PlantSpec(Strict):
         return v
 
     @property
-    def links(self) -> list[tuple[str, str, str, str]]:
+    def link_specs(self) -> list[Link]:
         out = []
         for c in self.connections:
-            src, dst = _CONNECTION.match(c).groups()
-            out.append((*split_channel(src), *split_channel(dst)))
+            if isinstance(c, ConnectionSpec):
+                out.append(Link(c.from_, c.to, c.round, c.factor, c.offset))
+            else:
+                out.append(Link(*_CONNECTION.match(c).groups()))
         return out
+
+    @property
+    def links(self) -> list[tuple[str, str, str, str]]:
+        return [(*split_channel(k.src), *split_channel(k.dst)) for k in self.link_specs]
 
     @model_validator(mode="after")
     def _wiring(self):
         names = set(self.fmus)
         targets: dict[str, str] = {}
-        for c in self.connections:
-            src, dst = _CONNECTION.match(c).groups()
+        for link in self.link_specs:
+            src, dst, c = link.src, link.dst, link.text
             for end in (src, dst):
                 if split_channel(end)[0] not in names:
                     raise ValueError(f"connection '{c}': no FMU named '{split_channel(end)[0]}'")
@@ -250,6 +330,10 @@ class Scenario(Strict):
                              f"multiple of plant.communication_step {h} s")
         if self.duration < h:
             raise ValueError(f"duration {self.duration} s is shorter than one communication step")
+        steps = self.duration / h
+        if abs(steps - round(steps)) > 1e-9 * steps:
+            raise ValueError(f"duration {self.duration} s is not a whole multiple of "
+                             f"plant.communication_step {h} s ({steps:.6g} steps)")
         fmus = self.plant.fmus
         for role, ch in self.roles.items():
             if split_channel(ch)[0] not in fmus:
@@ -480,7 +564,7 @@ class Loaded:
             label = []
             for key, value in zip(keys, values):
                 _assign(raw, key, value, self.source)
-                label.append(f"{key.rsplit('.', 1)[-1]}={_slug(value)}")
+                label.append(f"{_one_line(key.rsplit('.', 1)[-1])}={_slug(value)}")
             raw["name"] = _sweep_name(self.scenario.name, label)
             if raw["name"] in seen:
                 raise ScenarioError(f"{self.source}: sweep: points ({seen[raw['name']]}) and "

@@ -36,7 +36,6 @@ import ctypes
 import json
 import math
 import mmap
-import numbers
 import os
 import pickle
 import signal
@@ -47,8 +46,9 @@ import threading
 import time
 from pathlib import Path
 
-HB_TIME, HB_WHAT, HB_STEPS, HB_PHASE = range(4)
-HB_CONTROLLER, HB_OTHER = -1.0, -2.0
+from .master import HB_CONTROLLER, HB_OTHER, HB_PHASE, HB_STEPS, HB_TIME, HB_WHAT
+from .plant import fmu_paths
+from .runner import write_summary
 PHASES = {0: "setup", 1: "stepping", 2: "finishing"}
 CALLS = {0: "initialisation", 1: "doStep", 2: "termination"}
 CONTROLLER_CALLS = {0: "reset", 1: "tick", 2: "finish"}
@@ -112,66 +112,11 @@ def watchdog_default(loaded, watchdog_s: float | None = None) -> float:
     return float(value) if value else DEFAULT_WATCHDOG_S
 
 
-def scenario_digest(loaded) -> str:
-    """sha256 of the resolved scenario (canonical JSON of its raw mapping)."""
-    if hasattr(loaded, "digest"):
-        return loaded.digest()
-    import hashlib
-
-    text = json.dumps(loaded.raw, sort_keys=True, separators=(",", ":"), default=str)
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
-def fmu_path(loaded, name: str) -> Path:
-    """Where plant.fmus.<name> is (a builtin:<Model> path may build it)."""
-    if hasattr(loaded, "fmu_path"):
-        return Path(loaded.fmu_path(name))
-    from .plant import fmu_path as resolve
-
-    return Path(resolve(loaded, name))
-
-
 def fmu_sha256s(loaded) -> dict[str, str]:
+    """sha256 of each FMU file of the plant (a builtin:<Model> path may build it)."""
     from .fmu import sha256
 
-    return {name: sha256(fmu_path(loaded, name)) for name in loaded.scenario.plant.fmus}
-
-
-def strict(value, found: list[str] | None = None, where: str = ""):
-    """JSON-safe copy: non-finite floats become None (their paths go into `found`)."""
-    if isinstance(value, dict):
-        return {str(k): strict(v, found, f"{where}.{k}" if where else str(k)) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [strict(v, found, f"{where}[{i}]") for i, v in enumerate(value)]
-    if isinstance(value, bool) or value is None or isinstance(value, (str, int)):
-        return value
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        return str(value)
-    if not math.isfinite(x):
-        if found is not None:
-            found.append(where)
-        return None
-    return int(value) if isinstance(value, numbers.Integral) else x
-
-
-def write_summary(path: Path, summary: dict) -> dict:
-    """summary.json as strict JSON (the runner's writer when it has one)."""
-    try:
-        from .runner import write_summary as runner_write
-    except ImportError:
-        runner_write = None
-    if runner_write is not None:
-        return runner_write(path, summary)
-    from .recorder import write_json_atomic
-
-    found: list[str] = []
-    clean = strict(summary, found)
-    if found:
-        clean["non_finite_values"] = found
-    write_json_atomic(path, clean)
-    return clean
+    return {name: sha256(path) for name, path in fmu_paths(loaded).items()}
 
 
 def mark_run_file(path: Path, status: str, error: str | None, extra: dict | None = None) -> str:
@@ -203,11 +148,8 @@ def mark_run_file(path: Path, status: str, error: str | None, extra: dict | None
         return "not marked: its /status is not a contiguous string dataset"
     values = {"status": status.encode()}
     if "run_end" in spots:
-        make = getattr(recorder, "run_end_bytes", None)
-        end = {"ended_by": "supervisor", **(extra or {})}
-        values["run_end"] = (make(status, error, end) if make else
-                             json.dumps({"status": status, "finished": recorder.now(),
-                                         "error": error, **end}).encode())
+        values["run_end"] = recorder.run_end_bytes(status, error,
+                                                   {"ended_by": "supervisor", **(extra or {})})
     fd = os.open(path, os.O_WRONLY)
     try:
         for name in ("run_end", "status"):  # /status last: it is what readers look at
@@ -807,7 +749,7 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
             raise RunFailed(f"{sc.name}: {written['status']}: {written.get('error')}",
                             written["status"], written)
     summary = {"scenario": sc.name, "status": status, "error": error, "seed": sc.seed,
-               "scenario_sha256": scenario_digest(loaded),
+               "scenario_sha256": loaded.digest(),
                "run_file": str(h5_path) if h5_path.exists() else None, "wall_time_s": wall}
     pm = _post_mortem(loaded, h5_path, status, error, wall, env) if h5_path.exists() else {}
     for key, value in (pm.get("results") or {}).items():

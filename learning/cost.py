@@ -1,14 +1,20 @@
-"""The reference-learning cost (paper eq. bo_cost) of one beat.
+"""The reference-learning cost (paper eq. bo_cost) of one beat, in three readings.
 
-    J(theta) = -(p_amp - p_amp_ref)^2 - lambda * E,    E = sum_i p_i^2 over one beat,
+    J(theta) = -(p_amp - p_amp_ref)^2 - lambda * E
 
-with p_i the ICP sample's deviation from the baseline mean measured before actuation
-and p_amp_ref twice the baseline peak-to-peak amplitude. `energy="sum"` is the equation
-to the letter. Its size depends on how many samples a beat has (100 at 60 BPM with the
-100 Hz controller) and on the natural waveform, whose own energy (about 7 mmHg^2 per
-beat here) outweighs the amplitude term: with it, the best J is no actuation at all
-(see the README). `energy="mean"` divides E by the number of samples (lambda per sample),
-which keeps the trade-off the paper describes and is the default of the scenarios.
+with p_amp_ref twice the baseline peak-to-peak amplitude and p_i the ICP sample's
+deviation from the baseline mean measured before actuation (the paper's E is "the energy
+of the ICP signal", there "to prevent any increase in the mean ICP"). `energy` says
+which E:
+
+* ``sum``: E = sum_i p_i^2 over the beat, the equation to the letter. Its size grows with
+  the samples per beat (100 at 60 BPM with the 100 Hz controller), and the resting
+  waveform's own energy (about 7 mmHg^2 per beat here) outweighs the amplitude term:
+  the best J is then hardly any actuation (see the README).
+* ``mean``: E = mean_i p_i^2 (lambda per sample). The amplitude itself costs energy, so
+  the optimum lies below doubling by construction (A* ~ 2 a0 / (1 + k)).
+* ``mean_shift``: E = (p_mean - p_mean_base)^2, the paper's stated aim penalised
+  directly: the mean may not rise, the amplitude is free. The scenarios' default.
 """
 from __future__ import annotations
 
@@ -16,18 +22,23 @@ import numpy as np
 
 from cosim.beats import mean_and_amplitude
 
+ENERGIES = ("sum", "mean", "mean_shift")
+
 
 def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 1.0,
-         energy: str = "mean") -> float:
+         energy: str = "mean_shift") -> float:
     """J of one beat (to be maximised)."""
     p = np.asarray(p, float)
     if p.size < 2:
         raise ValueError("a beat needs at least two ICP samples")
-    _, amp = mean_and_amplitude(p)
+    mean, amp = mean_and_amplitude(p)
     dev = p - baseline_mean
-    e = float(np.dot(dev, dev))
-    if energy == "mean":
-        e /= p.size
-    elif energy != "sum":
-        raise ValueError(f"energy must be 'sum' or 'mean', got '{energy}'")
+    if energy == "sum":
+        e = float(np.dot(dev, dev))
+    elif energy == "mean":
+        e = float(np.dot(dev, dev)) / p.size
+    elif energy == "mean_shift":
+        e = (mean - baseline_mean) ** 2
+    else:
+        raise ValueError(f"energy must be one of {', '.join(ENERGIES)}, got '{energy}'")
     return -(amp - amp_ref) ** 2 - lam * e

@@ -47,7 +47,8 @@ class LearningOptions(Strict):
     max_settle_periods: Count = Field(30, ge=1)
     baseline_periods: Count = Field(5, ge=1)
     final_periods: Count = Field(10, ge=1)
-    energy: Literal["mean", "sum"] = Field("mean", description="E of the cost: sum or mean of p_i^2")
+    energy: Literal["sum", "mean", "mean_shift"] = Field(
+        "mean_shift", description="E of the cost: sum or mean of p_i^2, or the mean's shift squared")
 
     @model_validator(mode="after")
     def _bounds(self):

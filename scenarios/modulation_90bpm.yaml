@@ -32,7 +32,7 @@ controller:
   period: 0.01
   # measurements [position, ecg] and actuator current: from the roles
   options:
-    model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
+    model: motor_model_op.json  # about 0.63 mm: icpwb identify scenarios/identify.yaml --about 0.63 --structure spring
     horizon: 15
     disturbance: input          # B_d = B, C_d = 0 (see README: tracks better than output)
     observer_poles: [0.1, 0.15, 0.2]
@@ -55,7 +55,7 @@ learning:
   random_points: 5
   beta: 2.0
   cost_lambda: 1.0
-  energy: mean              # E = mean of p_i^2 over the beat (see README); 'sum' is literal
+  energy: mean_shift        # E = (p_mean - p_mean_base)^2 (see README); sum: the literal formula
   delay_s: [0.0, 0.2]
   magnitude_mm: [0.2, 1.25]
   periods: 5                # counted beats per iteration

@@ -30,7 +30,7 @@ controller:
   period: 0.01
   # measurements [position, ecg] and actuator current: from the roles
   options:
-    model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
+    model: motor_model_op.json  # about 0.63 mm: icpwb identify scenarios/identify.yaml --about 0.63 --structure spring
     horizon: 15
     disturbance: input          # B_d = B, C_d = 0 (see README: tracks better than output)
     observer_poles: [0.1, 0.15, 0.2]

@@ -200,3 +200,28 @@ def test_an_edited_scenario_or_fmu_is_run_again(faulty_fmu, tmp_path):
     summary = tmp_path / "out" / "edit" / "summary.json"
     summary.write_text(json.dumps(json.loads(summary.read_text()) | {"scenario_sha256": "0" * 64}))
     assert batch(2.0) == "complete"
+
+
+def test_a_stop_ends_a_dask_batch_too(faulty_fmu, tmp_path, monkeypatch):
+    """On Dask (a local cluster of one single-threaded worker): the running task's run is
+    stopped (forwarded, grace, kill), the queued one returns 'cancelled' at once."""
+    import threading
+
+    from cosim.supervisor import StopRequest
+
+    hang = tmp_path / "hanging"
+    paths = [write_scenario(tmp_path / "hung.yaml", faulty_fmu, "hang", fault_time=0.5, duration=60.0),
+             write_scenario(tmp_path / "queued.yaml", faulty_fmu)]
+    stop = StopRequest()
+    threading.Thread(target=lambda: wait_until(hang.exists, 60) and stop.set(signal.SIGTERM),
+                     daemon=True).start()
+    monkeypatch.setenv("FAULTY_FMU_HANGFILE", str(hang))
+    t0 = time.monotonic()
+    results = run_batch(plan(paths, tmp_path / "out"), jobs=1, executor="dask", stop=stop,
+                        grace_s=1.0)
+    assert stop.is_set() and time.monotonic() - t0 < 60
+    assert [r.status for r in results] == ["interrupted", "cancelled"]
+    assert results[0].error == ("terminated by SIGTERM; the run did not stop within 1 s "
+                                "(Crashy in doStep) and was killed at t=0.50 s")
+    assert run_status(tmp_path / "out" / "hung" / "run.h5") == "interrupted"
+    assert not (tmp_path / "out" / "queued").exists()

@@ -1,0 +1,276 @@
+"""FMI variable types on the bus: kinds, value checks, connection rules and typed ports.
+
+The bus is one float64 array. Every scalar type an FMU exchanges is carried there as a
+float64: Real (FMI 2) / Float64 / Float32, Integer (FMI 2) / Int8..UInt64, Boolean (0 or
+1) and Enumeration (the item's value). Integers are carried exactly up to 2**53; the
+Int64 and UInt64 values beyond that are the one thing a float64 bus cannot hold exactly.
+String, Binary and Clock variables and arrays are not on the bus (Strings can be set as
+parameters).
+
+Connection rules (`connection_rule`), source kind -> destination kind:
+- Real -> Real, Integer -> Real and Boolean -> Real (false 0, true 1) are allowed.
+- Integer -> Integer and Boolean -> Integer are allowed when every value of the source
+  type fits the destination type (Int8 -> Int32 yes, Int32 -> Int8 no).
+- Real -> Integer is refused unless the connection says how to round (`round: nearest`,
+  `floor`, `ceil` or `truncate`); the rounded value is then checked against the
+  destination's range at every step.
+- Boolean -> Boolean; Enumeration -> Enumeration of the same declared type (same items).
+- Everything else is refused with a message naming both types.
+
+Values set from a scenario (parameters, constant inputs) are checked, never rounded:
+2.7 is no Integer, true no Real, 300 no UInt8, 'Fast' an Enumeration only if it has
+that item (`check_value`).
+"""
+from __future__ import annotations
+
+import ctypes
+import math
+from ctypes import POINTER, c_double, c_uint
+from dataclasses import dataclass, field
+
+import numpy as np
+
+REAL, INTEGER, BOOLEAN, ENUMERATION, STRING, BINARY, CLOCK = (
+    "Real", "Integer", "Boolean", "Enumeration", "String", "Binary", "Clock")
+
+_KIND = {"Real": REAL, "Float64": REAL, "Float32": REAL,
+         "Integer": INTEGER, "Int8": INTEGER, "UInt8": INTEGER, "Int16": INTEGER,
+         "UInt16": INTEGER, "Int32": INTEGER, "UInt32": INTEGER, "Int64": INTEGER,
+         "UInt64": INTEGER, "Boolean": BOOLEAN, "Enumeration": ENUMERATION, "String": STRING,
+         "Binary": BINARY, "Clock": CLOCK}
+
+# Range of each integer type (FMI 2 Integer and Enumeration are 32-bit, FMI 3 Enumeration 64).
+RANGE = {"Integer": (-2**31, 2**31 - 1), "Int8": (-2**7, 2**7 - 1), "UInt8": (0, 2**8 - 1),
+         "Int16": (-2**15, 2**15 - 1), "UInt16": (0, 2**16 - 1), "Int32": (-2**31, 2**31 - 1),
+         "UInt32": (0, 2**32 - 1), "Int64": (-2**63, 2**63 - 1), "UInt64": (0, 2**64 - 1),
+         "Boolean": (0, 1)}
+
+ROUNDING = ("nearest", "floor", "ceil", "truncate")
+_ROUND_FN = {"nearest": np.rint, "floor": np.floor, "ceil": np.ceil, "truncate": np.trunc}
+
+
+def kind(fmi_type: str) -> str:
+    return _KIND.get(fmi_type, fmi_type)
+
+
+def value_range(v) -> tuple[int, int] | None:
+    """The integer range of a variable (Enumeration: 32-bit in FMI 2, 64-bit in FMI 3)."""
+    if v.type == "Enumeration":
+        return RANGE["Int64"] if v.fmi3 else RANGE["Integer"]
+    return RANGE.get(v.type)
+
+
+def on_bus(v) -> str | None:
+    """Why variable v cannot be exchanged over the bus (None: it can)."""
+    k = kind(v.type)
+    if k in (STRING, BINARY, CLOCK):
+        return f"{v.type} variables cannot be exchanged (only set as parameters)" if k == STRING \
+            else f"{v.type} variables are not supported"
+    if v.shape:
+        return f"array variables are not supported (dimensions {'x'.join(map(str, v.shape))})"
+    return None
+
+
+def record_dtype(v) -> str:
+    """The HDF5 dtype a recorded output of this variable gets."""
+    k = kind(v.type)
+    if k == BOOLEAN:
+        return "bool"
+    if k == ENUMERATION:
+        return "i8" if v.fmi3 else "i4"
+    if k == INTEGER:
+        t = "Int32" if v.type == "Integer" else v.type
+        return np.dtype(t.lower()).str[1:]
+    return "f8"
+
+
+# -------------------------------------------------------------------- value checks
+def check_value(v, value) -> tuple[str, object] | str:
+    """(kind, value) for a value the scenario gives variable v, or why it does not fit.
+    Enumerations take their item's value or its name."""
+    k = kind(v.type)
+    if k == ENUMERATION:
+        items = dict(v.items)
+        if isinstance(value, str):
+            if value not in items:
+                return f"{v.type} has no item '{value}' (items: {', '.join(items) or 'none'})"
+            return ENUMERATION, items[value]
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                (isinstance(value, float) and not value.is_integer()):
+            return f"{v.type} variable needs an item name or a whole number"
+        if items and int(value) not in items.values():
+            return (f"{int(value)} is not a value of {v.declared or 'the enumeration'} "
+                    f"({', '.join(f'{n}={i}' for n, i in items.items())})")
+        return ENUMERATION, int(value)
+    if k == INTEGER:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or \
+                (isinstance(value, float) and not value.is_integer()):
+            return f"{v.type} variable needs a whole number"
+        lo, hi = RANGE[v.type]
+        if not lo <= value <= hi:
+            return f"out of the {v.type} range {lo}..{hi}"
+        return INTEGER, int(value)
+    if k == BOOLEAN:
+        return (BOOLEAN, value) if isinstance(value, bool) else f"{v.type} variable needs true or false"
+    if k == STRING:
+        return (STRING, value) if isinstance(value, str) else f"{v.type} variable needs text"
+    if k != REAL:
+        return f"{v.type} variables cannot be set"
+    if isinstance(value, str):  # YAML 1.1 reads 1.0e7 (no exponent sign) as text
+        try:
+            value = float(value)
+        except ValueError:
+            return f"{v.type} variable needs a number"
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"{v.type} variable needs a number"
+    if not math.isfinite(value):
+        return f"{v.type} variable needs a finite number"
+    return REAL, float(value)
+
+
+def bus_value(checked: tuple[str, object]) -> float:
+    """The float64 a checked value takes on the bus."""
+    return float(checked[1])
+
+
+# -------------------------------------------------------------------- connection rules
+def connection_rule(src, dst, rounding: str | None) -> str | None:
+    """Why src (an output) cannot feed dst (an input) with this rounding (None: it can)."""
+    sk, dk = kind(src.type), kind(dst.type)
+    both = f"{src.type} output cannot feed a {dst.type} input"
+    if rounding is not None and not (sk == REAL and dk == INTEGER):
+        return f"round: {rounding} applies only to a Real output feeding an Integer input ({src.type} -> {dst.type})"
+    if dk == REAL:
+        return None if sk in (REAL, INTEGER, BOOLEAN) else both
+    if dk == INTEGER:
+        if sk == REAL:
+            return None if rounding else (f"{both} unless the connection says how to round "
+                                          f"(round: nearest, floor, ceil or truncate)")
+        if sk in (INTEGER, BOOLEAN):
+            (slo, shi), (dlo, dhi) = value_range(src), value_range(dst)
+            return None if dlo <= slo and shi <= dhi else \
+                f"{both}: not every {src.type} value fits ({dlo}..{dhi})"
+        return both
+    if dk == BOOLEAN:
+        return None if sk == BOOLEAN else both
+    if dk == ENUMERATION:
+        if sk != ENUMERATION:
+            return both
+        if src.declared != dst.declared and dict(src.items) != dict(dst.items):
+            return (f"Enumeration {src.declared} output cannot feed an Enumeration "
+                    f"{dst.declared} input (different items)")
+        return None
+    return both
+
+
+# -------------------------------------------------------------------- typed ports
+@dataclass
+class PortSpec:
+    """How to exchange one group of variables that share an FMI getter and setter."""
+
+    get: object  # ctypes function
+    set: object
+    ctype: object  # ctypes element type of the FMI call
+    dtype: str  # numpy dtype of that buffer
+    n_values: bool  # FMI 3: the call takes nValues after the buffer
+    integer_range: tuple[int, int] | None = None
+    label: str = ""
+
+
+class TypedPort:
+    """One FMI getter/setter over fixed value references; its values are float64.
+
+    `values` is a float64 array (a slice of the bus for outputs, of a staging array for
+    inputs); the FMI call reads or writes a buffer of the FMI type, which is `values`
+    itself when that type is float64 (no copy).
+    """
+
+    def __init__(self, fmu, spec: PortSpec, vrs: list[int], values: np.ndarray):
+        self.fmu, self.spec = fmu, spec
+        self.n = len(vrs)
+        self.vrs = (c_uint * max(self.n, 1))(*vrs)
+        if values.dtype != np.float64 or not values.flags.c_contiguous or len(values) < self.n:
+            raise ValueError("a port's values must be a contiguous float64 array of its size")
+        self.values = values[: self.n]
+        self._keep = values
+        self.alias = np.dtype(spec.dtype) == np.float64
+        self.typed = self.values if self.alias else np.zeros(max(self.n, 1), dtype=spec.dtype)[: self.n]
+        self.buf = self.typed.ctypes.data_as(POINTER(spec.ctype))
+        self._get, self._set = spec.get, spec.set
+        self._comp = fmu._comp
+        self._extra = (self.n,) if spec.n_values else ()
+
+    def get(self) -> np.ndarray:
+        if self.n:
+            seq = self.fmu.log_seq()
+            status = self._get(self._comp, self.vrs, self.n, self.buf, *self._extra)
+            if status > 1:
+                raise self.fmu.step_error(f"get{self.spec.label} failed", seq)
+            if not self.alias:
+                np.copyto(self.values, self.typed, casting="unsafe")
+        return self.values
+
+    def set(self) -> None:
+        if self.n:
+            if not self.alias:
+                np.copyto(self.typed, self.values, casting="unsafe")
+            seq = self.fmu.log_seq()
+            status = self._set(self._comp, self.vrs, self.n, self.buf, *self._extra)
+            if status > 1:
+                raise self.fmu.step_error(f"set{self.spec.label} failed", seq)
+
+
+@dataclass
+class InputPrep:
+    """What happens to gathered input values before they are set: unit conversion and
+    connection transformations (y = scale x + shift), rounding, range checks."""
+
+    scale: np.ndarray | None = None
+    shift: np.ndarray | None = None
+    rounding: list[tuple[str, np.ndarray]] = field(default_factory=list)  # (mode, indices)
+    checked: list[tuple[np.ndarray, float, float, list[str]]] = field(default_factory=list)
+
+
+class PortGroup:
+    """Several typed ports over one float64 `values` array (each port a contiguous slice);
+    `get` and `set` call them all, `set` after the input preparation."""
+
+    def __init__(self, fmu, ports: list[TypedPort], values: np.ndarray, prep: InputPrep | None = None,
+                 names: list[str] | None = None):
+        self.fmu, self.ports, self.values = fmu, ports, values
+        self.n = len(values)
+        self.prep = prep
+        self.names = names or []
+
+    def get(self) -> np.ndarray:
+        for p in self.ports:
+            p.get()
+        return self.values
+
+    def set(self) -> None:
+        prep, vals = self.prep, self.values
+        if prep is not None:
+            if prep.scale is not None:
+                np.multiply(vals, prep.scale, out=vals)
+                np.add(vals, prep.shift, out=vals)
+            for mode, idx in prep.rounding:
+                vals[idx] = _ROUND_FN[mode](vals[idx])
+            for idx, lo, hi, names in prep.checked:
+                sel = vals[idx]
+                if not (np.all(sel >= lo) and np.all(sel <= hi)):
+                    bad = int(np.flatnonzero(~((sel >= lo) & (sel <= hi)))[0])
+                    raise self.fmu.step_error(
+                        f"input {names[bad]} = {sel[bad]!r} after rounding is outside its range "
+                        f"{lo:g}..{hi:g}", None)
+        for p in self.ports:
+            p.set()
+
+
+def bind(dll, name: str, argtypes: list, restype=ctypes.c_int):
+    f = getattr(dll, name)
+    f.argtypes = argtypes
+    f.restype = restype
+    return f
+
+
+REAL_ARGS = [ctypes.c_void_p, POINTER(c_uint), ctypes.c_size_t, POINTER(c_double)]
