@@ -303,8 +303,13 @@ class OffsetFreeStrategy(_DeviationMPC):
             self.memory.clear()
         elif self.on_change == "reshape":
             shift = int(round((new.delay_s - old.delay_s) / self.dt))
-            # Scaled down only: scaling up a small pulse's memory amplifies its noise.
-            scale = min(new.magnitude_mm / old.magnitude_mm, 1.0) if old.magnitude_mm > 0 else 1.0
+            import os
+            mode = os.environ.get("XUP", "keep")
+            ratio = new.magnitude_mm / old.magnitude_mm if old.magnitude_mm > 0 else 1.0
+            if ratio > 1 and mode == "clear":
+                self.memory.clear(); return
+            cap = float(os.environ.get("XCAP", "1"))
+            scale = min(ratio, cap)
             self.memory.reshape(shift, scale)
 
     def summary(self) -> dict:

@@ -1,16 +1,41 @@
 """Interface validation: every channel a scenario and its controller name, checked against
-the FMUs' model descriptions before the first step; one-line errors name the variable."""
+the FMUs' model descriptions before the first step; one-line errors name the variable.
+
+Besides existence and causality this decides, for every value that crosses the bus:
+- its type (cosim.fmi_types: Integer -> Real allowed, Real -> Integer only with a
+  rounding rule, narrowing integers refused, Enumerations by their declared type);
+- its unit (cosim.units: converted with factor and offset when both ends define their
+  units with the same SI exponents, refused when the exponents differ, matched by name
+  only, with a warning, when a unit has no definition);
+- the unit each role channel is recorded in (cosim.units.ROLE_UNITS: ICP in mmHg, ...);
+- the values of constant inputs (checked against the input's type, never rounded);
+- the communication step against each FMU's fixed internal step.
+"""
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from . import fmi_types
 from .bus import CONSTANT, CONTROLLER
-from .fmu import FMUError, FMUInstance
+from .fmu import FMUError
 from .plugins import LimitView
 from .scenario import Scenario, split_channel
+from .units import BY_NAME, ROLE_UNITS, UNCHECKED, Conversion, UnitDef, UnitMismatch, known, resolve
+
+ANY = None  # require(): any kind the bus carries
 
 
 @dataclass(frozen=True)
+class InputPrep:
+    """What happens to one input's gathered value before it is set."""
+
+    scale: float = 1.0  # y = scale * x + shift: the connection's transformation and unit conversion
+    shift: float = 0.0
+    round: str | None = None
+    range: tuple[float, float] | None = None  # checked after rounding
+
+
+@dataclass
 class Interface:
     driven: dict[str, str]  # input channel -> source channel, CONSTANT or CONTROLLER
     undriven: list[str]  # inputs nothing drives (they keep their start values)
@@ -18,82 +43,181 @@ class Interface:
     limits: dict[str, LimitView]  # limits that watch an output or clamp an actuator
     record: list[str]
     needed: list[str]  # channels the bus must carry
+    constants: dict[str, float] = field(default_factory=dict)  # bus value of each constant input
+    prep: dict[str, InputPrep] = field(default_factory=dict)  # inputs that need more than a copy
+    measurement_conversions: dict[str, Conversion] = field(default_factory=dict)
+    measurement_units: dict[str, str] = field(default_factory=dict)  # unit the controller gets
+    record_conversions: dict[str, Conversion] = field(default_factory=dict)  # role channels
+    record_units: dict[str, str] = field(default_factory=dict)  # unit of each recorded trace
+    record_types: dict[str, str] = field(default_factory=dict)  # FMI type of each recorded output
+    port_keys: dict[str, str] = field(default_factory=dict)  # channel -> its FMU's getter group
+    conversions: list[dict] = field(default_factory=list)  # for the summary and the run file
+    warnings: list[str] = field(default_factory=list)  # besides unchecked_units
 
 
-def _unit(units: dict[str, FMUInstance], channel: str, who: str) -> tuple[FMUInstance, str]:
+def _unit(units: dict, channel: str, who: str):
     f, v = split_channel(channel)
     if f not in units:
         raise FMUError(f"{who} {channel}: no FMU named '{f}'")
     return units[f], v
 
 
-def check_interface(units: dict[str, FMUInstance], sc: Scenario, actuators: list[str],
-                    measurements: list[str], measurement_units: dict[str, str]) -> Interface:
+def _conv_entry(where: str, frm: str, to: str, c: Conversion) -> dict:
+    return {"where": where, "from": frm, "to": to, "from_unit": c.src, "to_unit": c.dst,
+            "factor": c.factor, "offset": c.offset, "formula": c.describe()}
+
+
+def check_interface(units: dict, sc: Scenario, actuators: list[str], measurements: list[str],
+                    measurement_units: dict[str, str]) -> Interface:
     plant = sc.plant
+    h = plant.communication_step
+    conversions: list[dict] = []
+    warnings: list[str] = []
     for u in units.values():
         for pname in plant.fmus[u.name].parameters:
-            u.require(pname, {"parameter", "input"}, type_=u.var(pname).type)
+            u.require(pname, {"parameter", "input", "structuralParameter"}, type_=u.var(pname).type)
+        fixed = getattr(u, "fixed_step", None)
+        if fixed:
+            ratio = h / fixed
+            if abs(ratio - round(ratio)) > 1e-9 * max(ratio, 1.0) or round(ratio) < 1:
+                raise FMUError(f"{u.name} ({u.path.name}): plant.communication_step {h} s is not a "
+                               f"whole multiple of the FMU's fixed internal step {fixed} s")
     for role, ch in sc.roles.items():
         u, v = _unit(units, ch, f"roles.{role}")
         u.var(v)
     driven: dict[str, str] = {}
     unchecked: list[str] = []
-    for a, av, b, bv in plant.links:
-        src = units[a].require(av, {"output"})
-        dst = units[b].require(bv, {"input"})
-        if not (src.unit and dst.unit):
-            unchecked.append(f"{a}.{av} -> {b}.{bv}")
-        elif src.unit != dst.unit:
-            raise FMUError(f"{b} ({units[b].path.name}): variable '{bv}' has unit '{dst.unit}', "
-                           f"but {a}.{av} delivers '{src.unit}'")
-        driven[f"{b}.{bv}"] = f"{a}.{av}"
-    for ch in plant.inputs:
+    prep: dict[str, InputPrep] = {}
+    for link in plant.link_specs:
+        a, av = split_channel(link.src)
+        b, bv = split_channel(link.dst)
+        src = units[a].require(av, {"output"}, type_=ANY)
+        dst = units[b].require(bv, {"input"}, type_=ANY)
+        why = fmi_types.connection_rule(src, dst, link.round)
+        if why:
+            raise FMUError(f"{units[b].where(bv)}: {link.text}: {why}")
+        what = f"{b} ({units[b].path.name}): variable '{bv}' has unit '{dst.unit or ''}', but " \
+               f"{a}.{av} delivers '{src.unit or ''}'"
+        try:
+            conv, note = resolve(units[a].unit_def(av), units[b].unit_def(bv), link.text)
+        except UnitMismatch as exc:
+            raise FMUError(f"{what} ({str(exc).split(': ', 1)[1]})") from None
+        if note == UNCHECKED:
+            unchecked.append(link.text)
+        elif note == BY_NAME:
+            warnings.append(f"units match by name only ('{src.unit}' has no BaseUnit definition): "
+                            f"{link.text}")
+        scale, shift = link.factor, link.offset
+        if conv is not None:
+            scale, shift = scale * conv.factor, shift * conv.factor + conv.offset
+            conversions.append(_conv_entry("connection", link.src, link.dst, conv))
+        rng = fmi_types.value_range(dst) if link.round else None
+        if (scale, shift) != (1.0, 0.0) or link.round:
+            prep[link.dst] = InputPrep(scale, shift, link.round, rng)
+        driven[link.dst] = link.src
+    constants: dict[str, float] = {}
+    for ch, value in plant.inputs.items():
         u, v = _unit(units, ch, "plant.inputs")
-        u.require(v, {"input"})
+        var = u.require(v, {"input"}, type_=ANY)
+        checked = fmi_types.check_value(var, value)
+        if isinstance(checked, str):
+            raise FMUError(f"plant.inputs.{ch} = {value!r}: {u.where(v)} is {var.type}: {checked}")
+        constants[ch] = fmi_types.bus_value(checked)
         driven[ch] = CONSTANT
     for ch in actuators:
         u, v = _unit(units, ch, "controller actuator")
-        u.require(v, {"input"})
+        var = u.require(v, {"input"}, type_=ANY)
+        if var.kind != fmi_types.REAL:
+            raise FMUError(f"controller actuator {ch}: {u.where(v)} is {var.type}; controllers "
+                           f"command Real inputs")
         if ch in driven:
             raise FMUError(f"controller actuator {ch} is already driven by {driven[ch]}")
         driven[ch] = CONTROLLER
     undriven = [f"{u.name}.{v.name}" for u in units.values() for v in u.variables.values()
                 if v.causality == "input" and f"{u.name}.{v.name}" not in driven]
+    meas_conv: dict[str, Conversion] = {}
+    meas_units: dict[str, str] = {}
     for ch in measurements:
         u, v = _unit(units, ch, "controller measurement")
-        var = u.require(v, {"output"})
+        var = u.require(v, {"output"}, type_=ANY)
         want = measurement_units.get(ch)
+        meas_units[ch] = var.unit or ""
         if want and var.unit and want != var.unit:
-            raise FMUError(f"the controller expects {ch} in '{want}', but {u.name} "
-                           f"({u.path.name}) declares '{var.unit}'")
+            try:
+                conv, _ = resolve(u.unit_def(v), known(want), ch)
+            except UnitMismatch as exc:
+                raise FMUError(f"the controller expects {ch} in '{want}', but {u.name} "
+                               f"({u.path.name}) declares '{var.unit}' "
+                               f"({str(exc).split(': ', 1)[1]})") from None
+            meas_units[ch] = want
+            if conv is not None:
+                meas_conv[ch] = conv
+                conversions.append(_conv_entry("measurement", ch, "controller", conv))
+        elif want and not var.unit:
+            warnings.append(f"units not checked (the FMU declares none): the controller expects "
+                            f"{ch} in '{want}'")
     for ch in plant.noise:
         u, v = _unit(units, ch, "plant.noise")
-        u.require(v, {"output"})
+        u.require(v, {"output"}, type_=ANY)
     limits: dict[str, LimitView] = {}
     for key, lim in sc.limits.items():
         u, v = _unit(units, lim.channel, f"plant.limits.{key}")
         if lim.channel not in actuators:
             if u.var(v).causality == "input":
                 continue  # an input no controller drives: nothing to enforce
-            u.require(v, {"output"})
+            u.require(v, {"output"}, type_=ANY)
         limits[key] = lim
     record = plant.record
-    if record is None:
-        record = [f"{u.name}.{v.name}" for u in units.values() for v in u.variables.values()
-                  if v.causality == "output" and v.type == "Real"] + list(actuators)
+    if record is None:  # every output of every type the bus carries
+        record = []
+        for u in units.values():
+            for var in u.variables.values():
+                if var.causality != "output":
+                    continue
+                why = fmi_types.on_bus(var)
+                if why:
+                    warnings.append(f"not recorded: {u.name}.{var.name} ({why})")
+                else:
+                    record.append(f"{u.name}.{var.name}")
+        record += list(actuators)
     else:  # the channels of roles are always recorded: metrics and reports need them
         record = list(record) + [ch for ch in sc.roles.values() if ch not in record and
                                  (ch in actuators or _is_output(units, ch))]
+    rec_conv: dict[str, Conversion] = {}
+    rec_units: dict[str, str] = {}
+    rec_types: dict[str, str] = {}
+    role_of = {ch: role for role, ch in sc.roles.items()}
     for ch in record:
         u, v = _unit(units, ch, "plant.record")
-        if ch not in actuators:
-            u.require(v, {"output"})
-    needed = ([f"{a}.{av}" for a, av, _, _ in plant.links] + record + list(measurements)
+        var = u.var(v) if ch in actuators else u.require(v, {"output"}, type_=ANY)
+        rec_units[ch] = var.unit or ""
+        rec_types[ch] = var.type
+        role = role_of.get(ch)
+        want = ROLE_UNITS.get(role) if role else None
+        if want and var.unit and var.unit != want and ch not in actuators:
+            try:
+                conv, note = resolve(u.unit_def(v), known(want), f"roles.{role}: {ch}")
+            except UnitMismatch as exc:
+                raise FMUError(f"roles.{role}: {ch} has unit '{var.unit}', which cannot be reported "
+                               f"in the role's unit '{want}' ({str(exc).split(': ', 1)[1]})") from None
+            rec_units[ch] = want
+            if conv is not None:
+                rec_conv[ch] = conv
+                conversions.append(_conv_entry("record", ch, f"role {role}", conv))
+    needed = ([k.src for k in plant.link_specs] + record + list(measurements)
               + [lim.channel for lim in limits.values()])
-    return Interface(driven, undriven, unchecked, limits, record, needed)
+    keys = {}
+    for ch in set(needed) | set(driven):
+        if ch in actuators:
+            continue
+        u, v = _unit(units, ch, "channel")
+        keys[ch] = u.port_key(u.var(v))
+    return Interface(driven, undriven, unchecked, limits, record, needed, constants, prep,
+                     meas_conv, meas_units, rec_conv, rec_units, rec_types, keys, conversions,
+                     warnings)
 
 
-def _is_output(units: dict[str, FMUInstance], channel: str) -> bool:
+def _is_output(units: dict, channel: str) -> bool:
     f, v = split_channel(channel)
     var = units[f].variables.get(v)
-    return var is not None and var.causality == "output" and var.type == "Real"
+    return var is not None and var.causality == "output" and fmi_types.on_bus(var) is None

@@ -3,10 +3,20 @@
 The bus (cosim.bus) holds every exchanged value. Each FMU's outputs are read straight
 into its slice of the bus and its inputs are gathered from bus indices, so a step is a
 handful of ctypes calls and `np.take`s with preallocated arrays: no name lookups, no
-dicts, no allocations.
+dicts, no allocations. An FMU whose inputs need more than a copy (unit conversion,
+rounding into an Integer) or whose variables are not all Real gets a port group that
+does it; a plain FMI 2.0 Real FMU keeps the bare ctypes port. Units converted for the
+controller (its `measurement_units`) and for the recorded role channels (ICP in mmHg,
+...) are converted here, only where a conversion exists.
+
+What the run file and the summary should list: `Master.unit_conversions` (one dict per
+conversion: where, from, to, units, factor, offset, formula) and
+`Master.interface_warnings` (units matched by name only, outputs that cannot be
+recorded, ...), besides `undriven` and `unchecked_units`.
 """
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -14,7 +24,9 @@ from pathlib import Path
 import numpy as np
 
 from .bus import layout
-from .fmu import FMUError, FMUInstance, FMUStepError
+from .fmi_types import InputPrep as PortPrep
+from .fmi_types import record_dtype
+from .fmu import FMUBase, FMUError, FMUStepError, load_fmu
 from .interface import check_interface
 from .plugins import Controller, ControllerContext, ControllerError, as_controller
 from .recorder import Recorder
@@ -38,7 +50,7 @@ class StopFlag:
 
 
 class _Wiring:
-    def __init__(self, unit: FMUInstance, in_index: np.ndarray):
+    def __init__(self, unit: FMUBase, in_index: np.ndarray):
         self.unit, self.in_index = unit, in_index
 
 
@@ -50,20 +62,20 @@ class Master:
         self.loaded = loaded
         self.sc = sc = loaded.scenario
         self.controller = as_controller(controller, "the controller") if controller is not None else None
-        self.units: list[FMUInstance] = []
+        self.units: list[FMUBase] = []
         if paths is None:
             from .plant import fmu_paths  # builds built-in FMUs when needed
 
             paths = fmu_paths(loaded)
         try:
-            for name in sc.plant.fmus:
-                self.units.append(FMUInstance(paths[name], name))
+            for name, spec in sc.plant.fmus.items():
+                self.units.append(load_fmu(paths[name], name, spec.interface, spec.solver))
             self._wire()
         except BaseException:
             self.close()
             raise
 
-    def _unit(self, name: str) -> FMUInstance:
+    def _unit(self, name: str) -> FMUBase:
         for u in self.units:
             if u.name == name:
                 return u
@@ -76,24 +88,35 @@ class Master:
         by = {u.name: u for u in self.units}
         iface = check_interface(by, self.sc, self.actuators, self.measurements,
                                 ctrl.measurement_units if ctrl else {})
+        self.interface = iface
         self.undriven, self.unchecked_units = iface.undriven, iface.unchecked_units
+        self.unit_conversions, self.interface_warnings = iface.conversions, iface.warnings
         self.limits, self.record = iface.limits, iface.record
-        bus = layout(list(by), iface.driven, list(plant.inputs), self.actuators, iface.needed)
+        bus = layout(list(by), iface.driven, list(plant.inputs), self.actuators, iface.needed,
+                     iface.port_keys)
         self.layout, self.slots, self.index = bus, bus.slots, bus.index
         self.bus = np.zeros(len(bus.slots))
-        for ch, value in plant.inputs.items():
+        for ch, value in iface.constants.items():
             self.bus[self.index[ch]] = value
         self.wiring: list[_Wiring] = []
         for s in bus.units:
             u = by[s.name]
             w = _Wiring(u, s.in_index)
-            w.out_port = u.real_port(s.outputs, self.bus[s.offset:s.offset + len(s.outputs)])
-            w.in_port = u.real_port(s.inputs)
+            w.out_port = u.port(s.outputs, self.bus[s.offset:s.offset + len(s.outputs)])
+            w.in_port = u.port(s.inputs, prep=self._prep(s.name, s.inputs, iface.prep))
             self.wiring.append(w)
         self.record_index = bus.indices(self.record)
         self.meas_index = bus.indices(self.measurements)
         self.act_index = bus.indices(self.actuators)
         self.noise_std = np.array([plant.noise.get(c, 0.0) for c in self.measurements])
+        mc = iface.measurement_conversions
+        self.meas_scale = np.array([mc[c].factor if c in mc else 1.0 for c in self.measurements])
+        self.meas_shift = np.array([mc[c].offset if c in mc else 0.0 for c in self.measurements])
+        rc = iface.record_conversions
+        cols = [j for j, c in enumerate(self.record) if c in rc]
+        self.rec_cols = np.array(cols, dtype=np.intp)
+        self.rec_scale = np.array([rc[self.record[j]].factor for j in cols])
+        self.rec_shift = np.array([rc[self.record[j]].offset for j in cols])
         lo = np.full(len(self.actuators), -np.inf)
         hi = np.full(len(self.actuators), np.inf)
         for lim in self.limits.values():
@@ -103,13 +126,66 @@ class Master:
                 hi[j] = np.inf if lim.max is None else lim.max
         self.act_lo, self.act_hi = lo, hi
 
+    @staticmethod
+    def _prep(unit: str, inputs: list[str], prep: dict) -> PortPrep | None:
+        """The port preparation of one FMU's inputs (None: a plain copy)."""
+        chans = [f"{unit}.{v}" for v in inputs]
+        if not any(c in prep for c in chans):
+            return None
+        out = PortPrep()
+        scale = np.array([prep[c].scale if c in prep else 1.0 for c in chans])
+        shift = np.array([prep[c].shift if c in prep else 0.0 for c in chans])
+        if np.any(scale != 1.0) or np.any(shift != 0.0):
+            out.scale, out.shift = scale, shift
+        for mode in ("nearest", "floor", "ceil", "truncate"):
+            idx = [j for j, c in enumerate(chans) if c in prep and prep[c].round == mode]
+            if idx:
+                out.rounding.append((mode, np.array(idx, dtype=np.intp)))
+        ranges: dict[tuple, list[int]] = {}
+        for j, c in enumerate(chans):
+            if c in prep and prep[c].range is not None:
+                ranges.setdefault(prep[c].range, []).append(j)
+        for (lo, hi), idx in ranges.items():
+            out.checked.append((np.array(idx, dtype=np.intp), float(lo), float(hi),
+                                [chans[j] for j in idx]))
+        return out
+
     def unit_of(self, channel: str) -> str:
         """The unit an FMU declares for '<fmu>.<variable>' ('' if none)."""
         f, v = split_channel(channel)
         return self._unit(f).var(v).unit or ""
 
     def units_of_record(self) -> list[tuple[str, str]]:
-        return [(ch, self.unit_of(ch)) for ch in self.record]
+        """(channel, unit) of each recorded trace: the role's unit for a converted role
+        channel, the FMU's otherwise."""
+        units = self.interface.record_units
+        return [(ch, units.get(ch, self.unit_of(ch))) for ch in self.record]
+
+    def _describe_traces(self, traces) -> None:
+        """Attributes of the trace datasets the recorder does not know: the FMI type of
+        non-Real outputs, the FMU's own unit and the formula of converted role channels."""
+        iface = self.interface
+        for ch, ds in zip(self.record, traces.datasets[1:]):
+            typ = iface.record_types.get(ch)
+            if typ and typ not in ("Real", "Float64"):
+                ds.attrs["fmi_type"] = typ
+            conv = iface.record_conversions.get(ch)
+            if conv is not None:
+                ds.attrs["fmu_unit"] = conv.src
+                ds.attrs["conversion"] = conv.describe()
+
+    def _record_channels(self) -> list[tuple]:
+        """(name, unit[, dtype]) of /traces: non-Real outputs keep their integer or
+        boolean dtype."""
+        out: list[tuple] = [("time", "s")]
+        for ch, unit in self.units_of_record():
+            if ch in self.actuators:
+                out.append((ch, unit))
+                continue
+            f, v = split_channel(ch)
+            dt = record_dtype(self._unit(f).var(v))
+            out.append((ch, unit) if dt == "f8" else (ch, unit, dt))
+        return out
 
     def non_finite(self) -> str | None:
         """The first FMU output on the bus that is NaN or infinite, named, or None."""
@@ -138,12 +214,16 @@ class Master:
         hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 0.0
         ctrl = self.controller
         trace_rows = max(1, int(round(sc.output.flush_every / (h * every))))
-        traces = recorder.stream("traces", [("time", "s")] + self.units_of_record(), trace_rows)
+        traces = recorder.stream("traces", self._record_channels(), trace_rows)
+        self._describe_traces(traces)
+        if self.unit_conversions:  # root attributes can still be written before start()
+            recorder.file.attrs["unit_conversions"] = json.dumps(self.unit_conversions)
         ctl_stream = None
         if ctrl is not None:
             log_ch = list(ctrl.log_channels)
             ch = [("time", "s")]
-            ch += [(f"measured.{m}", self.unit_of(m)) for m in self.measurements]
+            ch += [(f"measured.{m}", self.interface.measurement_units.get(m, self.unit_of(m)))
+                   for m in self.measurements]
             ch += [(f"command.{a}", self.unit_of(a)) for a in self.actuators]
             ch += [(f"raw_command.{a}", self.unit_of(a)) for a in self.actuators]
             ch += [(n, u) for n, u in log_ch] + [("time_us", "us")]
@@ -155,6 +235,8 @@ class Master:
             u_cmd = np.zeros(n_a)
             log = np.zeros(n_l)
             has_noise = bool(np.any(self.noise_std > 0))
+            converted = bool(self.interface.measurement_conversions)
+            m_scale, m_shift = self.meas_scale, self.meas_shift
             hb[HB_WHAT] = HB_CONTROLLER
             ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc.seed))
             ctrl.open_results(recorder)  # tables must exist before the file goes SWMR
@@ -164,9 +246,14 @@ class Master:
         bus, wiring = self.bus, self.wiring
         take = bus.take  # the bound method skips numpy's wrapper layer (~0.6 us a call)
         rec_index, meas_index = self.record_index, self.meas_index
+        rec_cols, rec_scale, rec_shift = self.rec_cols, self.rec_scale, self.rec_shift
+        rec_converted = bool(rec_cols.size)
         row = traces.row()
         row[0] = 0.0
         take(rec_index, out=row[1:])
+        if rec_converted:
+            vals = row[1:]
+            vals[rec_cols] = vals[rec_cols] * rec_scale + rec_shift
         if traces.commit():
             recorder.flush()
         saturated = 0
@@ -190,6 +277,9 @@ class Master:
                     if ctrl.finished:  # a controller may end the run (learning is done)
                         break
                     take(meas_index, out=y)
+                    if converted:
+                        np.multiply(y, m_scale, out=y)
+                        np.add(y, m_shift, out=y)
                     if has_noise:
                         rng.standard_normal(out=noise)
                         y += noise * self.noise_std
@@ -232,6 +322,9 @@ class Master:
                     row = traces.row()
                     row[0] = (k + 1) * h
                     take(rec_index, out=row[1:])
+                    if rec_converted:
+                        vals = row[1:]
+                        vals[rec_cols] = vals[rec_cols] * rec_scale + rec_shift
                     if traces.commit():
                         traces.write()
                         recorder.file.flush()

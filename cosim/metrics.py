@@ -53,7 +53,7 @@ def summarise(f, roles: dict[str, str], limits: dict, references: dict[str, str]
     out["constraint_violations"] = violations
     icp = {}
     icp_ch, ecg_ch = roles.get("icp"), roles.get("ecg")
-    if icp_ch is not None and icp_ch in traces:
+    if icp_ch is not None and icp_ch in traces and n > 0:
         p = traces[icp_ch][:n]
         icp = {"channel": icp_ch, "mean_mmHg": float(p.mean()), "min_mmHg": float(p.min()),
                "max_mmHg": float(p.max())}

@@ -191,11 +191,11 @@ def room_left(path: Path) -> float:
 
 
 def _growing(group: h5py.Group, name: str, row_shape: tuple = (), unit: str = "",
-             rows: int | None = None) -> h5py.Dataset:
-    """An empty float64 dataset that grows along axis 0."""
+             rows: int | None = None, dtype: str = "f8") -> h5py.Dataset:
+    """An empty dataset (float64 unless told) that grows along axis 0."""
     per_chunk = rows or max(1, 8192 // (8 * math.prod(row_shape)))
     ds = group.create_dataset(name, shape=(0, *row_shape), maxshape=(None, *row_shape),
-                              dtype="f8", chunks=(per_chunk, *row_shape))
+                              dtype=dtype, chunks=(per_chunk, *row_shape))
     ds.attrs["unit"] = unit
     return ds
 
@@ -210,7 +210,7 @@ def _append(recorder: "Recorder | None", datasets: list, columns: list) -> None:
         for ds, col in zip(datasets, columns):
             n = ds.shape[0]
             ds.resize(n + len(col), axis=0)
-            ds[n:] = col
+            ds[n:] = col if col.dtype == ds.dtype else col.astype(ds.dtype)
             ds.flush()
     except (OSError, RuntimeError) as exc:  # h5py reports a failed write as either
         if recorder is not None:
@@ -219,16 +219,19 @@ def _append(recorder: "Recorder | None", datasets: list, columns: list) -> None:
 
 
 class Stream:
-    """A set of float64 channels sharing one time base, buffered and appended in blocks."""
+    """A set of channels sharing one time base, buffered (as float64) and appended in
+    blocks. A channel is (name, unit) or (name, unit, dtype): Integer and Boolean FMU
+    outputs keep their dtype in the file."""
 
     def __init__(self, group: h5py.Group, channels: Sequence[tuple[str, str]], block_rows: int,
                  recorder: "Recorder | None" = None):
         self.recorder = recorder
-        self.names = [c for c, _ in channels]
+        self.names = [c[0] for c in channels]
         self.block = np.empty((block_rows, len(channels)))
         self.rows = 0
         rows = max(256, min(block_rows, 1 << 14))
-        self.datasets = [_growing(group, name, unit=unit, rows=rows) for name, unit in channels]
+        self.datasets = [_growing(group, c[0], unit=c[1], rows=rows, dtype=c[2] if len(c) > 2 else "f8")
+                         for c in channels]
 
     def row(self) -> np.ndarray:
         """The next row to fill in place; call `commit` once it is filled."""

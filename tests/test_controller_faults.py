@@ -131,3 +131,18 @@ def test_a_non_finite_output_fails_the_run_naming_its_producer(fmu_dir, tmp_path
     text = (tmp_path / info.value.summary["scenario"] / "summary.json").read_text()
     json.loads(text)  # strict JSON: no bare NaN anywhere
     assert "NaN" not in text
+
+
+@pytest.mark.parametrize("text,value,why", [
+    ("2.7", 2.7, "Integer variable needs a whole number"),
+    ("true", True, "Integer variable needs a whole number"),
+    ("1.0e+20", 1e20, "out of the Integer range -2147483648..2147483647")])
+def test_an_integer_parameter_refuses_what_is_not_an_integer(fmu_dir, tmp_path, text, value, why):
+    loaded = scenario(THREE_FMU.replace("Motor: {{path: builtin:Motor}}",
+                                        "Motor: {{path: builtin:Motor, parameters: "
+                                        f"{{{{solver.method: {text}}}}}}}}}"),
+                      tmp_path, name="int", duration=0.1)
+    with pytest.raises(RunFailed) as info:
+        run_scenario(loaded, tmp_path)
+    assert info.value.summary["error"] == (f"Motor (Motor.fmu): parameter 'solver.method' = "
+                                           f"{value!r}: {why}")
