@@ -322,7 +322,9 @@ def read_description(path: Path):
     try:
         return read_model_description(str(path))
     except Exception as exc:
-        raise FMUError(f"{path}: invalid modelDescription.xml ({exc})".splitlines()[0]) from None
+        kind = "" if md.coSimulation is not None else \
+            "the FMU offers no Co-Simulation interface, and its Model Exchange description is "
+        raise FMUError(f"{path}: {kind}invalid modelDescription.xml ({exc})".splitlines()[0]) from None
 
 
 class FMUInstance(FMUBase):
