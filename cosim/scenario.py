@@ -9,7 +9,6 @@ import copy
 import hashlib
 import itertools
 import json
-import math
 import re
 from pathlib import Path
 from typing import Annotated, Any
@@ -19,11 +18,12 @@ from dataclasses import dataclass
 import yaml
 from typing import Literal
 
-from pydantic import (AfterValidator, BaseModel, BeforeValidator, ConfigDict, Field, StrictBool,
+from pydantic import (AfterValidator, ConfigDict, Field, StrictBool,
                       StrictInt, StrictStr, ValidationError, field_validator, model_validator)
 
 from . import plugins
 from .plugins import LimitView, PluginError, Roles, RunContext
+from .values import Count, Finite, Number, Strict  # noqa: F401 (plug-ins import them from here)
 
 BUILTIN = "builtin:"
 _IDENT = r"[A-Za-z_][A-Za-z0-9_]*"
@@ -33,27 +33,6 @@ _CONNECTION = re.compile(r"^\s*(\S+)\s*->\s*(\S+)\s*$")
 
 class ScenarioError(ValueError):
     """A scenario that cannot be run; the message names the file and the field."""
-
-
-class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-def _no_bool(v: Any) -> Any:
-    if isinstance(v, bool):
-        raise ValueError("a number is expected, not a boolean")
-    return v
-
-
-def _finite(v: float) -> float:
-    if not math.isfinite(v):
-        raise ValueError(f"must be finite, got {v}")
-    return v
-
-
-Number = Annotated[float, BeforeValidator(_no_bool)]  # true is not 1
-Finite = Annotated[float, BeforeValidator(_no_bool), AfterValidator(_finite)]
-Count = Annotated[int, BeforeValidator(_no_bool)]
 
 
 def _channel(value: str) -> str:

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from cosim.cli import main
 from cosim.recorder import open_run, run_info
 from cosim.runner import RunFailed, run_scenario
 from wbtest_scenarios import THREE_FMU, scenario, write

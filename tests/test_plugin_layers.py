@@ -125,7 +125,6 @@ SHORT_LEARNING = {"iterations": 2, "random_points": 2, "periods": 1, "baseline_p
 
 def _run(text: str, out: Path, **changes):
     from cosim.runner import run_scenario
-    from cosim.scenario import load_scenario_text
 
     data = yaml.safe_load(text) | changes
     loaded = parse_scenario(data, "renamed.yaml", SCENARIO_DIR)
