@@ -14,7 +14,14 @@ step, Phantom.icp -> Balloon.icp, Balloon.volume -> Phantom.balloon_volume, Ball
 It prints medians and minima, microseconds per communication step, the ratios, checks that
 the master's and the bare loop's ICP traces agree, and profiles one Master.run.
 
-    python benchmarks/master_overhead.py [--duration S] [--repeats R] [--fmu-dir DIR]
+A second part compares FMI versions and interfaces on one model: the test suite's
+hand-written SI phantom (tests/c_fmus.py, one RK4 sub-step per 1 ms step) built as FMI 2.0
+Co-Simulation, FMI 3.0 Co-Simulation and FMI 2.0 Model Exchange, each run alone with
+constant inputs by Master.run (Real outputs only, and every output with the Integer and
+Boolean ones), and the Model Exchange one also by fmpy.simulate_fmu (both with CVode,
+rtol 1e-6, outputs every 1 ms).
+
+    python benchmarks/master_overhead.py [--duration S] [--repeats R] [--fmu-dir DIR] [--no-versions]
 """
 from __future__ import annotations
 
@@ -158,6 +165,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="simulated seconds per run (default 20)")
     ap.add_argument("--repeats", type=int, default=5, help="repetitions of each method (default 5)")
     ap.add_argument("--fmu-dir", type=Path, help="build/reuse the FMUs here (default: a temp dir)")
+    ap.add_argument("--no-versions", action="store_true",
+                    help="skip the FMI 2 / FMI 3 / Model Exchange comparison")
     args = ap.parse_args(argv)
     if args.repeats < 1 or not args.duration > 0:
         ap.error("--repeats must be >= 1 and --duration > 0")
@@ -232,6 +241,74 @@ def main(argv: list[str] | None = None) -> None:
           "(the ctypes calls into the FMU count in their caller's tottime):")
     print(f"  {'tottime':>8} {'cumtime':>8} {'calls':>9}  function")
     print("\n".join(top_functions(profiler, 8)))
+    if not args.no_versions:
+        versions(args.duration, args.repeats)
+
+
+# ---------------------------------------------------------------- FMI 2 / FMI 3 / ME
+VERSIONS_YAML = """\
+name: {name}
+duration: {duration}
+plant:
+  communication_step: 0.001
+  fmus:
+    Brain: {{path: {path}, parameters: {{cs_step: 0.001}}{extra}}}
+  inputs: {{Brain.heart_rate: 1.0, Brain.v_balloon: 1.0e-7}}
+{record}"""
+
+
+def versions(duration: float, repeats: int) -> None:
+    """Master.run per step on one model as FMI 2.0 CS, FMI 3.0 CS, FMI 2.0 ME."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import c_fmus
+
+    with tempfile.TemporaryDirectory(prefix="fmi_versions_") as tmp:
+        work = Path(tmp)
+        fmu2 = c_fmus.build(c_fmus.SI_PHANTOM, work, 2, ("cs", "me"))
+        fmu3 = c_fmus.build(c_fmus.SI_PHANTOM, work, 3, ("cs",))
+        real_only = "  record: [Brain.p_icp, Brain.ecg_V]\n"
+        cases = {
+            "FMI 2.0 CS, Real outputs": (fmu2, "", real_only),
+            "FMI 3.0 CS, Real outputs": (fmu3, "", real_only),
+            "FMI 2.0 CS, all outputs": (fmu2, "", ""),
+            "FMI 3.0 CS, all outputs": (fmu3, "", ""),
+            "FMI 2.0 ME (CVode), all outputs": (fmu2, ", interface: me", ""),
+        }
+        loaded = {name: parse_scenario(yaml_load(VERSIONS_YAML.format(
+            name=f"v{i}", duration=duration, path=path, extra=extra, record=rec)), "versions", work)
+            for i, (name, (path, extra, rec)) in enumerate(cases.items())}
+        walls: dict[str, list[float]] = {name: [] for name in cases}
+        walls["fmpy.simulate_fmu ME (CVode)"] = []
+        md = read_model_description(str(fmu2))
+        unz = extract(str(fmu2), unzipdir=str(work / "me_unzipped"))
+        for r in range(repeats):
+            for name, ld in loaded.items():
+                walls[name].append(time_master_loop(ld, work / f"v{r}.h5"))
+            t0 = time.perf_counter()
+            fmpy.simulate_fmu(unz, model_description=md, fmi_type="ModelExchange", stop_time=duration,
+                              output_interval=0.001, relative_tolerance=1e-6,
+                              start_values={"heart_rate": 1.0, "v_balloon": 1e-7, "cs_step": 0.001})
+            walls["fmpy.simulate_fmu ME (CVode)"].append(time.perf_counter() - t0)
+    n = int(round(duration / 0.001))
+    med = {k: statistics.median(v) for k, v in walls.items()}
+    print(f"\nFMI versions and interfaces: SI phantom alone, {duration:g} s = {n} steps of 1 ms, "
+          f"{repeats} repetitions")
+    print(f"{'method':<44}{'us per step':>18}")
+    print(f"{'':<44}{'median / min':>18}")
+    for k, v in walls.items():
+        print(f"{k:<44}{med[k] / n * 1e6:>9.2f} / {min(v) / n * 1e6:.2f}")
+    print("\nratios of medians:")
+    for what in ("Real outputs", "all outputs"):
+        r = med[f"FMI 3.0 CS, {what}"] / med[f"FMI 2.0 CS, {what}"]
+        print(f"  FMI 3.0 / FMI 2.0 CS ({what}) {r:6.2f}x  (target <= 1.1x: {'met' if r <= 1.1 else 'NOT met'})")
+    r = med["FMI 2.0 ME (CVode), all outputs"] / med["fmpy.simulate_fmu ME (CVode)"]
+    print(f"  Master.run ME / simulate_fmu ME      {r:6.2f}x")
+
+
+def yaml_load(text: str) -> dict:
+    import yaml
+
+    return yaml.safe_load(text)
 
 
 if __name__ == "__main__":

@@ -19,6 +19,15 @@ with the smallest validation error is kept (all three are reported):
   towards the best structured model fixes those two, so the second state stays close to
   the velocity in mm/s.
 
+About an operating point (`about`, `icpwb identify --about MM`): the same fit on the
+position's deviations from MM, with one input bias shared by all segments instead of one
+per segment; minus that bias is the holding current at MM, the model's `op_current_a`.
+Structures: ``spring`` (fitted), ``flat`` (the paper's, CB = 0: the spring fit reduced,
+`control.model.flat_reduction`) and ``flat_fit`` (the flat structure fitted directly,
+reported only: with a velocity that settles within a tick, the current moves the
+position in the tick it is applied, which CB = 0 cannot express; the fit then trades the
+missing tick for a model that hardly responds).
+
 Fit (prediction-error method, output-error form, `scipy.optimize.least_squares`): the
 estimation data (the first `estimation_fraction` of the record) is cut into segments of
 `fit_segment` samples. On each segment the model is simulated from its own initial state

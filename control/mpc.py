@@ -57,7 +57,8 @@ class CondensedMPC:
     """The QP of one MPC; `solve(x0, r, w_pos, w_vel)` returns (u_0, status)."""
 
     def __init__(self, A: np.ndarray, B: np.ndarray, N: int = 15, limits: Limits = Limits(),
-                 eps: float = 1e-6, penalty: float = 1e4, solver: str = "daqp"):
+                 eps: float = 1e-6, penalty: float = 1e4, solver: str = "daqp",
+                 lead_s: float = 0.0):
         A = np.asarray(A, float)
         B = np.asarray(B, float).reshape(-1, 1)
         self.A, self.B, self.N, self.limits, self.eps, self.penalty = A, B, N, limits, eps, penalty
@@ -76,7 +77,10 @@ class CondensedMPC:
         self.f[N:] = penalty
         # General rows: [Gp, -I, 0] z <= pos_hi - off_p ; [Gp, +I, 0] z >= pos_lo - off_p (and velocity).
         I, Z = np.eye(N), np.zeros((N, N))
-        self.Ac = np.block([[self.gam_p, -I, Z], [self.gam_p, I, Z],
+        # The lower position bound holds for the position `lead_s` ahead at the predicted
+        # speed, y + lead_s v: a braking distance, so the piston does not coast through it.
+        self.lead = lead_s
+        self.Ac = np.block([[self.gam_p, -I, Z], [self.gam_p + lead_s * self.gam_v, I, Z],
                             [self.gam_v, Z, -I], [self.gam_v, Z, I]])
         # Simple bounds first (DAQP convention: the first nz entries of the bounds).
         self.bu = np.concatenate([np.full(N, limits.u[1]), np.full(2 * N, 1e30), np.zeros(4 * N)])
@@ -118,7 +122,7 @@ class CondensedMPC:
         np.multiply(self._g, -2.0, out=self.f[:N])
         g = 3 * N
         np.subtract(lim.pos[1], off_p, out=self.bu[g:g + N])
-        np.subtract(lim.pos[0], off_p, out=self.bl[g + N:g + 2 * N])
+        np.subtract(lim.pos[0], off_p + self.lead * off_v, out=self.bl[g + N:g + 2 * N])
         np.subtract(lim.vel[1], off_v, out=self.bu[g + 2 * N:g + 3 * N])
         np.subtract(lim.vel[0], off_v, out=self.bl[g + 3 * N:])
         return self.H, self.f, self.Ac, self.bl, self.bu

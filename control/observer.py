@@ -146,21 +146,26 @@ class DisturbanceMemory:
         self.effect = np.asarray(effect, float).ravel()
         self.clear()
 
-    def clear(self) -> None:
-        """Forget everything: predictions fall back to the current estimate."""
+    def clear(self, discard_current: bool = False) -> None:
+        """Forget everything: predictions fall back to the current estimate. With
+        `discard_current` (mid-beat), this beat's record is not used either."""
         self.prev = np.zeros(self.capacity)
         self.cur = np.zeros(self.capacity)
         self.cur_len = 0
         self.prev_len = 0
         self.have_prev = False
         self.convergence = float("inf")
+        self.discarding = discard_current
 
     def record(self, phase: int, d: float) -> None:
-        if 0 <= phase < self.capacity:
+        if 0 <= phase < self.capacity and not self.discarding:
             self.cur[phase] = d
             self.cur_len = max(self.cur_len, phase + 1)
 
     def new_period(self) -> float:
+        if self.discarding:
+            self.discarding = False
+            return self.convergence
         n = min(self.cur_len, self.prev_len) if self.have_prev else 0
         # Beyond what the last period covered, hold its final value.
         if self.cur_len:

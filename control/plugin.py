@@ -16,7 +16,8 @@ from cosim.plugins import ControllerIO, ControllerPlugin, RunContext
 from .model import IdentifiedModel
 from .mpc import Limits
 from .reference import PulseShape
-from .tracking import MPCStrategy, OffsetFreeStrategy, PIDStrategy, Strategy, TrackingController
+from .tracking import (Floor, MPCStrategy, OffsetFreeStrategy, PIDStrategy, Strategy,
+                       TrackingController)
 
 # Strict numbers: YAML's `true` is no 1, and an infinite gain or time is a typo.
 Real = Annotated[float, Field(strict=True, allow_inf_nan=False)]
@@ -58,9 +59,17 @@ class TrackingOptions(_Section):
     memory_lag: Whole = Field(2, ge=0, le=100)  # ticks
     memory_gain: Real = Field(0.5, gt=0.0, le=1.0)
     memory_on_change: Literal["reshape", "keep", "clear"] = "reshape"  # at a new pulse shape
-    undershoot_mm: Real | None = Field(None, ge=0.0)  # the plan's floor below the pulse's trough
+    # The MPC's plan stays above the pulse's trough less undershoot_mm (null: only the
+    # position limit), judged brake_lead_s ahead at the predicted speed (control.tracking.Floor).
+    undershoot_mm: Real | None = Field(0.0, ge=0.0)
+    brake_lead_s: Real = Field(0.006, ge=0.0, le=0.1)
+    # Divergence guard: tracking error [mm] beyond which the memory is dropped (null: none).
+    guard_mm: Real | None = Field(None, gt=0.0)
     pid_tau_c: Real = Field(0.1, gt=0.0, le=10.0)  # s, closed-loop time constant
     solver: Literal["daqp", "osqp"] = "daqp"
+
+    def floor(self) -> Floor:
+        return Floor(self.undershoot_mm, self.brake_lead_s)
 
     @field_validator("model")
     @classmethod
@@ -155,7 +164,7 @@ class MPCPlugin(TrackingPlugin):
 
     def strategy(self, model, options, limits, shape, dt):
         return MPCStrategy(model, shape.baseline_mm, options.horizon, limits, options.state_poles,
-                           options.solver)
+                           options.solver, options.floor(), shape.trough_mm)
 
 
 class OffsetFreeMPCPlugin(TrackingPlugin):
@@ -166,5 +175,5 @@ class OffsetFreeMPCPlugin(TrackingPlugin):
         o = options
         return OffsetFreeStrategy(model, shape.baseline_mm, dt, o.horizon, limits, o.disturbance,
                                   o.observer_poles, o.periodic_memory, o.memory_lag,
-                                  o.memory_gain, o.solver, o.memory_on_change, o.undershoot_mm,
-                                  shape.trough_mm)
+                                  o.memory_gain, o.solver, o.memory_on_change, o.floor(),
+                                  shape.trough_mm, o.guard_mm)

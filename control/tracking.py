@@ -10,8 +10,11 @@ The strategy turns the reference into the motor current:
   * `OffsetFreeStrategy`: the MPC with the disturbance observer, whose estimates of the
     last beat (indexed by ticks since the trigger) are fed into the next beat's
     predictions, d_hat(k+i-T).
-A learning loop can change the pulse shape between beats (`request_shape`) and is told
-about each completed beat through `on_period`.
+Both MPCs work in the identified model's deviation variables (about its operating
+point, if it has one) and keep their plan above a `Floor`. A learning loop can change
+the pulse shape between beats (`request_shape`): the strategy hears of it at the
+trigger that starts the new pulse (`new_shape`: the floor follows the trough, the
+memory is reshaped), and the loop is told about each completed beat through `on_period`.
 """
 from __future__ import annotations
 
@@ -160,24 +163,43 @@ class PIDStrategy(Strategy):
         return self.pid.step(r_now, pos), 1
 
 
+@dataclass(frozen=True)
+class Floor:
+    """How low the MPC's plan may take the piston (a soft constraint, like the position
+    limit): `undershoot_mm` below the pulse's trough (None: only the position limit), and
+    for the position `lead_s` ahead at the predicted speed, y + lead_s v, a braking
+    distance: the piston does not coast through it after a fast fall."""
+
+    undershoot_mm: float | None = None
+    lead_s: float = 0.0
+
+    def at(self, trough_mm: float) -> float | None:
+        return None if self.undershoot_mm is None else trough_mm - self.undershoot_mm
+
+
 class _DeviationMPC(Strategy):
     """The condensed MPC on the identified model, in the model's deviation variables:
     position, reference and limits less the operating point's position, current less its
     holding current (both zero for a model without an operating point)."""
 
-    def __init__(self, model: IdentifiedModel, horizon: int, limits: Limits, solver: str):
+    def __init__(self, model: IdentifiedModel, horizon: int, limits: Limits, solver: str,
+                 floor: Floor, trough_mm: float):
         self.y_op, self.u_op = model.op_position_mm, model.op_current_a
-        self.limits = limits
+        self.limits, self.floor = limits, floor
         shifted = Limits(pos=tuple(v - self.y_op for v in limits.pos), vel=limits.vel,
                          u=tuple(v - self.u_op for v in limits.u))
-        self.mpc = CondensedMPC(model.A, model.B.ravel(), horizon, shifted, solver=solver)
+        self.mpc = CondensedMPC(model.A, model.B.ravel(), horizon, shifted, solver=solver,
+                                lead_s=floor.lead_s)
         self._r = np.zeros(horizon)
+        self.set_floor(floor.at(trough_mm))
 
     def set_floor(self, floor_mm: float | None) -> None:
-        """The lowest position the plan may reach (soft, like the position limit; None:
-        the limit itself)."""
+        """The lowest position the plan may reach (None: the position limit)."""
         lo = self.limits.pos[0] if floor_mm is None else max(self.limits.pos[0], floor_mm)
         self.mpc.limits = replace(self.mpc.limits, pos=(lo - self.y_op, self.mpc.limits.pos[1]))
+
+    def new_shape(self, old: PulseShape, new: PulseShape) -> None:
+        self.set_floor(self.floor.at(new.trough_mm))
 
     def preview(self, ref: PulseReference, phase: int) -> np.ndarray:
         np.subtract(ref.preview(phase), self.y_op, out=self._r)
@@ -194,8 +216,9 @@ class MPCStrategy(_DeviationMPC):
 
     def __init__(self, model: IdentifiedModel, baseline_mm: float, horizon: int = 15,
                  limits: Limits = Limits(), state_poles: Sequence[float] = (0.5, 0.55),
-                 solver: str = "daqp"):
-        super().__init__(model, horizon, limits, solver)
+                 solver: str = "daqp", floor: Floor = Floor(), trough_mm: float | None = None):
+        super().__init__(model, horizon, limits, solver, floor,
+                         baseline_mm if trough_mm is None else trough_mm)
         bias = model.bias_at(baseline_mm)
         self.obs = StateObserver(model.A, model.B.ravel(), model.C.ravel(), state_poles, bias)
         d = np.full(horizon, bias)  # the bias over the horizon: its effect is constant
@@ -222,9 +245,10 @@ class OffsetFreeStrategy(_DeviationMPC):
                  limits: Limits = Limits(), disturbance: str = "input",
                  observer_poles: Sequence[float] = (0.1, 0.15, 0.2), periodic_memory: bool = True,
                  memory_lag: int = 2, memory_gain: float = 0.5, solver: str = "daqp",
-                 memory_on_change: str = "reshape", undershoot_mm: float | None = None,
-                 trough_mm: float | None = None):
-        super().__init__(model, horizon, limits, solver)
+                 memory_on_change: str = "reshape", floor: Floor = Floor(),
+                 trough_mm: float | None = None, guard_mm: float | None = None):
+        super().__init__(model, horizon, limits, solver, floor,
+                         baseline_mm if trough_mm is None else trough_mm)
         A, B, C = model.A, model.B.ravel(), model.C.ravel()
         self.dm = DisturbanceModel.of(disturbance, B)
         self.detect_sv = detectability(A, C, self.dm)
@@ -237,8 +261,7 @@ class OffsetFreeStrategy(_DeviationMPC):
             raise ValueError(f"memory_on_change must be reshape, keep or clear, "
                              f"got '{memory_on_change}'")
         self.on_change = memory_on_change
-        self.undershoot = undershoot_mm
-        self._floor(baseline_mm if trough_mm is None else trough_mm)
+        self.guard_mm, self.guard_trips = guard_mm, 0
         # How a disturbance moves the predicted position: the convergence measure in mm.
         if disturbance == "input":
             effect = [C @ np.linalg.matrix_power(A, j) @ B for j in range(int(round(1.0 / dt)))]
@@ -252,6 +275,11 @@ class OffsetFreeStrategy(_DeviationMPC):
         self.obs.z[:] = self.steady_state(baseline_mm)
 
     def command(self, pos, phase, r_now, ref):
+        if self.guard_mm is not None and abs(pos - r_now) > self.guard_mm and self.memory.have_prev:
+            # Divergence guard: the memory feeds its own error back beat after beat; far
+            # off the reference, it is dropped and the MPC goes on without it.
+            self.memory.clear(discard_current=True)
+            self.guard_trips += 1
         r = self.preview(ref, phase)
         d_now = self.obs.d
         if self.periodic and phase >= 0:
@@ -291,31 +319,25 @@ class OffsetFreeStrategy(_DeviationMPC):
     def new_period(self) -> float:
         return self.memory.new_period() if self.periodic else float("nan")
 
-    def _floor(self, trough_mm: float) -> None:
-        self.set_floor(None if self.undershoot is None else trough_mm - self.undershoot)
-
     def new_shape(self, old: PulseShape, new: PulseShape) -> None:
         """Adapt the memory to the new pulse: delayed by the change of delay, its
         deviation from rest scaled by the ratio of the magnitudes ('reshape'); or
         cleared, or kept as it is (the paper: it is one beat out of date)."""
-        self._floor(new.trough_mm)
+        super().new_shape(old, new)
         if self.on_change == "clear":
             self.memory.clear()
         elif self.on_change == "reshape":
             shift = int(round((new.delay_s - old.delay_s) / self.dt))
-            import os
-            mode = os.environ.get("XUP", "keep")
-            ratio = new.magnitude_mm / old.magnitude_mm if old.magnitude_mm > 0 else 1.0
-            if ratio > 1 and mode == "clear":
-                self.memory.clear(); return
-            cap = float(os.environ.get("XCAP", "1"))
-            scale = min(ratio, cap)
+            # Scaled down only: scaled up, a small pulse's memory brings its noise along
+            # (measured: deeper dips at the switch than with the old memory kept).
+            scale = min(new.magnitude_mm / old.magnitude_mm, 1.0) if old.magnitude_mm > 0 else 1.0
             self.memory.reshape(shift, scale)
 
     def summary(self) -> dict:
         conv = self.memory.convergence
         return {"qp_failures": self.mpc.failures, "disturbance_model": self.dm.kind,
                 "periodic_memory": self.periodic, "detectability_sv": self.detect_sv,
+                "guard_trips": self.guard_trips,
                 "last_convergence_mm": conv if np.isfinite(conv) else None}
 
 

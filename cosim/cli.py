@@ -179,6 +179,16 @@ def cmd_fmu_check(args) -> int:
     return 0
 
 
+def cmd_export_ssp(args) -> int:
+    """The plant of a scenario as an .ssp file (cosim.ssp)."""
+    from .ssp import export_ssp
+
+    loaded = load_scenario(args.scenario)
+    out = Path(args.out) if args.out else Path(args.scenario).with_suffix(".ssp")
+    print(export_ssp(loaded, out))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="icpwb", description="ICP waveform workbench")
     p.add_argument("--debug", action="store_true", help="show tracebacks on errors")
@@ -211,9 +221,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="build only this model (repeatable)")
     b.add_argument("--force", action="store_true", help="rebuild even if up to date")
     b.set_defaults(func=cmd_fmu_build)
-    c = fmu.add_parser("check", help="validate an FMU with fmpy and print its interface")
+    c = fmu.add_parser("check", help="validate an FMU with fmpy and say what the master can do with it")
     c.add_argument("fmu")
     c.set_defaults(func=cmd_fmu_check)
+
+    ex = sub.add_parser("export-ssp", help="write the plant of a scenario as an SSP file")
+    ex.add_argument("scenario", help="scenario YAML")
+    ex.add_argument("--out", help="the .ssp file (default: the scenario's name with .ssp)")
+    ex.set_defaults(func=cmd_export_ssp)
 
     pl = sub.add_parser("plugins", help="list the registered controllers, learners, reports, commands")
     pl.set_defaults(func=cmd_plugins)

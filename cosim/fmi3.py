@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import shutil
-from ctypes import POINTER, byref, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p
+from ctypes import POINTER, c_bool, c_double, c_int, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
 from fmpy import extract
@@ -111,16 +111,9 @@ class FMI3Common(FMUBase):
             return
         self._closed = True
         try:
-            self.fmu.terminate()
+            self._free(self.fmu)
         except Exception:
-            pass
-        try:
-            self.fmu.freeInstance()
-        except Exception:
-            pass
-        finally:
-            self.log.release()
-            shutil.rmtree(self._unzipped, ignore_errors=True)
+            pass  # freeInstance failing here must not hide the run's own error
 
 
 class FMU3Instance(FMI3Common):
@@ -143,16 +136,19 @@ class FMU3Instance(FMI3Common):
         self.slave = self.fmu
         dll = self.fmu.dll
         self._comp = self.fmu.component
-        self._do_step = fmi_types.bind(dll, "fmi3DoStep", [c_void_p, c_double, c_double, c_bool,
-                                                            POINTER(c_bool), POINTER(c_bool),
-                                                            POINTER(c_bool), POINTER(c_double)])
+        # fmi3DoStep with its out-arguments as plain addresses, bound once
         self._event, self._terminate = c_bool(False), c_bool(False)
         self._early, self._last = c_bool(False), c_double(0.0)
-        self._refs = (byref(self._event), byref(self._terminate), byref(self._early), byref(self._last))
+        proto = ctypes.CFUNCTYPE(c_int, c_void_p, c_double, c_double, c_bool, c_void_p, c_void_p,
+                                 c_void_p, c_void_p)
+        self._do_step = proto(ctypes.cast(dll.fmi3DoStep, c_void_p).value)
+        self._a_event, self._a_term, self._a_early, self._a_last = (
+            ctypes.addressof(x) for x in (self._event, self._terminate, self._early, self._last))
 
     def do_step(self, t: float, h: float) -> None:
         seq = MessageLog.seq
-        status = self._do_step(self._comp, t, h, True, *self._refs)
+        status = self._do_step(self._comp, t, h, True, self._a_event, self._a_term, self._a_early,
+                               self._a_last)
         if status > FMI3_WARNING or self._terminate.value:
             if status <= FMI3_WARNING:
                 raise FMUStepError(f"{self.name}: doStep at t={t:.9g} s: the FMU asks to terminate "

@@ -168,7 +168,7 @@ def connection_rule(src, dst, rounding: str | None) -> str | None:
 class PortSpec:
     """How to exchange one group of variables that share an FMI getter and setter."""
 
-    get: object  # ctypes function
+    get: object  # ctypes function of the library (its address is what the port calls)
     set: object
     ctype: object  # ctypes element type of the FMI call
     dtype: str  # numpy dtype of that buffer
@@ -177,12 +177,24 @@ class PortSpec:
     label: str = ""
 
 
+_PROTO = {False: ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                                  ctypes.c_void_p),
+          True: ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_size_t,
+                                 ctypes.c_void_p, ctypes.c_size_t)}
+
+
+def raw(fn, n_values: bool):
+    """A getter/setter called with plain addresses (the cheapest ctypes call)."""
+    return _PROTO[n_values](ctypes.cast(fn, ctypes.c_void_p).value)
+
+
 class TypedPort:
     """One FMI getter/setter over fixed value references; its values are float64.
 
     `values` is a float64 array (a slice of the bus for outputs, of a staging array for
     inputs); the FMI call reads or writes a buffer of the FMI type, which is `values`
-    itself when that type is float64 (no copy).
+    itself when that type is float64 (no copy). The call gets plain addresses, bound
+    once: a get or set is one ctypes call and, for other types, one numpy copy.
     """
 
     def __init__(self, fmu, spec: PortSpec, vrs: list[int], values: np.ndarray):
@@ -195,16 +207,15 @@ class TypedPort:
         self._keep = values
         self.alias = np.dtype(spec.dtype) == np.float64
         self.typed = self.values if self.alias else np.zeros(max(self.n, 1), dtype=spec.dtype)[: self.n]
-        self.buf = self.typed.ctypes.data_as(POINTER(spec.ctype))
-        self._get, self._set = spec.get, spec.set
-        self._comp = fmu._comp
-        self._extra = (self.n,) if spec.n_values else ()
+        self._get, self._set = raw(spec.get, spec.n_values), raw(spec.set, spec.n_values)
+        args = (fmu._comp, ctypes.addressof(self.vrs), self.n, self.typed.ctypes.data)
+        self._args = args + (self.n,) if spec.n_values else args
+        self._log = type(fmu.log)  # MessageLog: its `seq` numbers the messages
 
     def get(self) -> np.ndarray:
         if self.n:
-            seq = self.fmu.log_seq()
-            status = self._get(self._comp, self.vrs, self.n, self.buf, *self._extra)
-            if status > 1:
+            seq = self._log.seq
+            if self._get(*self._args) > 1:
                 raise self.fmu.step_error(f"get{self.spec.label} failed", seq)
             if not self.alias:
                 np.copyto(self.values, self.typed, casting="unsafe")
@@ -214,9 +225,8 @@ class TypedPort:
         if self.n:
             if not self.alias:
                 np.copyto(self.typed, self.values, casting="unsafe")
-            seq = self.fmu.log_seq()
-            status = self._set(self._comp, self.vrs, self.n, self.buf, *self._extra)
-            if status > 1:
+            seq = self._log.seq
+            if self._set(*self._args) > 1:
                 raise self.fmu.step_error(f"set{self.spec.label} failed", seq)
 
 
@@ -260,7 +270,7 @@ class PortGroup:
                 if not (np.all(sel >= lo) and np.all(sel <= hi)):
                     bad = int(np.flatnonzero(~((sel >= lo) & (sel <= hi)))[0])
                     raise self.fmu.step_error(
-                        f"input {names[bad]} = {sel[bad]!r} after rounding is outside its range "
+                        f"input {names[bad]} = {float(sel[bad])!r} after rounding is outside its range "
                         f"{lo:g}..{hi:g}", None)
         for p in self.ports:
             p.set()

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
-import math
 import shutil
 import zipfile
 from ctypes import byref, c_double, c_int, c_size_t, c_uint, c_void_p
@@ -185,6 +184,19 @@ class FMUBase:
             return None
         return self.units.get(u) or UnitDef(u, None)
 
+    def _free(self, fmu) -> None:
+        """Terminate and free the instance (a failing terminate is no reason to leak), then
+        drop its log route and its unzipped folder."""
+        try:
+            fmu.terminate()
+        except Exception:
+            pass
+        try:
+            fmu.freeInstance()
+        finally:
+            self.log.release()
+            shutil.rmtree(self._unzipped, ignore_errors=True)
+
     def var(self, name: str) -> VarInfo:
         try:
             return self.variables[name]
@@ -245,6 +257,8 @@ class FMUBase:
             ports.append(TypedPort(self, specs[keys[start]], [self.var(n).vr for n in names[start:end]],
                                    values[start:end]))
             start = end
+        if len(ports) == 1 and prep is None and type(self).port is FMUBase.port:
+            return ports[0]  # one call: no group around it
         return PortGroup(self, ports, values[: len(names)], prep, names)
 
     def real_port(self, names: list[str], buffer: np.ndarray | None = None):
@@ -303,7 +317,7 @@ def load_fmu(path: Path | str, name: str | None = None, interface: str = "auto",
         from .fmi3 import FMU3Instance
 
         return FMU3Instance(path, name, md)
-    return FMUInstance(path, name)
+    return FMUInstance(path, name, md)
 
 
 def read_description(path: Path):
@@ -324,31 +338,36 @@ def read_description(path: Path):
     except Exception as exc:
         kind = "" if md.coSimulation is not None else \
             "the FMU offers no Co-Simulation interface, and its Model Exchange description is "
-        raise FMUError(f"{path}: {kind}invalid modelDescription.xml ({exc})".splitlines()[0]) from None
+        lines = [ln.strip(" -") for ln in str(exc).splitlines() if ln.strip(" -")]
+        detail = lines[1] if len(lines) > 1 and lines[0].endswith(":") else (lines[0] if lines else "")
+        raise FMUError(f"{path}: {kind}invalid modelDescription.xml ({detail})") from None
 
 
 class FMUInstance(FMUBase):
     """A loaded and instantiated FMI 2.0 Co-Simulation FMU; `name` is the instance name
     used in messages."""
 
-    def __init__(self, path: Path | str, name: str | None = None):
+    def __init__(self, path: Path | str, name: str | None = None, md=None):
+        """`md`: the validated model description, when the caller has read it already."""
         path = Path(path)
-        if not path.is_file():
-            raise FMUError(f"{path}: no such FMU file")
-        if not zipfile.is_zipfile(path):
-            raise FMUError(f"{path}: not an FMU (the file is not a zip archive)")
-        try:  # the kind first, so that a non-CS FMU is named as such...
-            md = read_model_description(str(path), validate=False)
-        except Exception as exc:
-            raise FMUError(f"{path}: unreadable modelDescription.xml ({exc})".splitlines()[0]) from None
-        if md.fmiVersion != "2.0":
-            raise FMUError(f"{path}: FMI {md.fmiVersion} FMU; the master needs FMI 2.0")
-        if md.coSimulation is None:
-            raise FMUError(f"{path}: the FMU offers no Co-Simulation interface (Model Exchange only)")
-        try:  # ...then the full validation
-            md = read_model_description(str(path))
-        except Exception as exc:
-            raise FMUError(f"{path}: invalid modelDescription.xml ({exc})".splitlines()[0]) from None
+        if md is None:
+            if not path.is_file():
+                raise FMUError(f"{path}: no such FMU file")
+            if not zipfile.is_zipfile(path):
+                raise FMUError(f"{path}: not an FMU (the file is not a zip archive)")
+            try:  # the kind first, so that a non-CS FMU is named as such...
+                md = read_model_description(str(path), validate=False)
+            except Exception as exc:
+                raise FMUError(f"{path}: unreadable modelDescription.xml ({exc})".splitlines()[0]) from None
+            if md.fmiVersion != "2.0":
+                raise FMUError(f"{path}: FMI {md.fmiVersion} FMU; this class runs FMI 2.0 Co-Simulation "
+                               f"(cosim.fmu.load_fmu picks the right one)")
+            if md.coSimulation is None:
+                raise FMUError(f"{path}: the FMU offers no Co-Simulation interface (Model Exchange only)")
+            try:  # ...then the full validation
+                md = read_model_description(str(path))
+            except Exception as exc:
+                raise FMUError(f"{path}: invalid modelDescription.xml ({exc})".splitlines()[0]) from None
         self.path = path
         self.name = name or md.modelName
         self._load_description(md)
@@ -429,18 +448,9 @@ class FMUInstance(FMUBase):
                                f"{self.log.last(seq)}")
 
     def close(self) -> None:
-        if self._closed:
-            return
-        self._closed = True
-        try:
-            self.slave.terminate()
-        except Exception:
-            pass
-        try:
-            self.slave.freeInstance()
-        finally:
-            self.log.release()
-            shutil.rmtree(self._unzipped, ignore_errors=True)
+        if not self._closed:
+            self._closed = True
+            self._free(self.slave)
 
 
 class RealPort:

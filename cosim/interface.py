@@ -20,7 +20,7 @@ from .bus import CONSTANT, CONTROLLER
 from .fmu import FMUError
 from .plugins import LimitView
 from .scenario import Scenario, split_channel
-from .units import BY_NAME, ROLE_UNITS, UNCHECKED, Conversion, UnitDef, UnitMismatch, known, resolve
+from .units import BY_NAME, ROLE_UNITS, UNCHECKED, Conversion, UnitMismatch, known, resolve
 
 ANY = None  # require(): any kind the bus carries
 
@@ -74,8 +74,11 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
     conversions: list[dict] = []
     warnings: list[str] = []
     for u in units.values():
-        for pname in plant.fmus[u.name].parameters:
-            u.require(pname, {"parameter", "input", "structuralParameter"}, type_=u.var(pname).type)
+        for pname, value in plant.fmus[u.name].parameters.items():
+            var = u.require(pname, {"parameter", "input", "structuralParameter"}, type_=u.var(pname).type)
+            checked = fmi_types.check_value(var, value)
+            if isinstance(checked, str):  # refused before anything runs (set_start checks again)
+                raise FMUError(f"{u.name} ({u.path.name}): parameter '{pname}' = {value!r}: {checked}")
         fixed = getattr(u, "fixed_step", None)
         if fixed:
             ratio = h / fixed
@@ -98,10 +101,14 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
             raise FMUError(f"{units[b].where(bv)}: {link.text}: {why}")
         what = f"{b} ({units[b].path.name}): variable '{bv}' has unit '{dst.unit or ''}', but " \
                f"{a}.{av} delivers '{src.unit or ''}'"
-        try:
-            conv, note = resolve(units[a].unit_def(av), units[b].unit_def(bv), link.text)
-        except UnitMismatch as exc:
-            raise FMUError(f"{what} ({str(exc).split(': ', 1)[1]})") from None
+        if not link.convert_units:
+            conv, note = None, None
+            warnings.append(f"unit conversion suppressed by the connection: {link.text}")
+        else:
+            try:
+                conv, note = resolve(units[a].unit_def(av), units[b].unit_def(bv), link.text)
+            except UnitMismatch as exc:
+                raise FMUError(f"{what} ({str(exc).split(': ', 1)[1]})") from None
         if note == UNCHECKED:
             unchecked.append(link.text)
         elif note == BY_NAME:

@@ -26,8 +26,6 @@ An `MEInstance` looks like a Co-Simulation FMU to the master: its inputs are set
 """
 from __future__ import annotations
 
-import ctypes
-import math
 import shutil
 from ctypes import POINTER, byref, c_bool, c_double, c_int, c_size_t, c_void_p
 from dataclasses import dataclass
@@ -243,7 +241,7 @@ class MEInstance(FMUBase):
         self.dx = np.zeros(max(self.nx, 1))
         self.nominals = np.ones(max(self.nx, 1))
         self.z = np.zeros(max(self.nz, 1))
-        self.z_prev = np.zeros(max(self.nz, 1))
+        self._zp: list[float] = []  # the event indicators at the last look
         self._px = self.x.ctypes.data_as(POINTER(c_double))
         self._xt = np.zeros(max(self.nx, 1))
         self._pxt = self._xt.ctypes.data_as(POINTER(c_double))
@@ -380,7 +378,7 @@ class MEInstance(FMUBase):
         self._event_iteration()  # the initial event iteration
         self._mode = "continuous"
         self._start_solver()
-        self.z_prev[:] = self.get_z()
+        self._remember_z()
 
     def _start_solver(self) -> None:
         if self.solver.method == "cvode":
@@ -422,7 +420,7 @@ class MEInstance(FMUBase):
         self._event_iteration()
         self._mode = "continuous"
         self._start_solver()
-        self.z_prev[:] = self.get_z()
+        self._remember_z()
 
     def _completed_step(self) -> bool:
         """completedIntegratorStep when the FMU needs it; True if it asks for event mode."""
@@ -437,11 +435,14 @@ class MEInstance(FMUBase):
         return bool(self._enter.value)
 
     def _crossed(self) -> bool:
-        z, zp = self.get_z(), self.z_prev
-        n = self.nz
-        hit = bool(np.any(((zp[:n] < 0) & (z[:n] >= 0)) | ((zp[:n] > 0) & (z[:n] <= 0))))
-        zp[:] = z
+        """Did an event indicator change sign since the last look?"""
+        z = self.get_z()[: self.nz].tolist()
+        hit = any((a < 0 <= b) or (a > 0 >= b) for a, b in zip(self._zp, z))
+        self._zp = z
         return hit
+
+    def _remember_z(self) -> None:
+        self._zp = self.get_z()[: self.nz].tolist()
 
     def _set_state(self, t: float, px) -> None:
         """Time t and the states at pointer px (None: time only) into the FMU."""
@@ -465,11 +466,18 @@ class MEInstance(FMUBase):
             self._step_cvode(t_end, tol)
         else:
             self._step_fixed(t_end, h, tol)
-        self._set_state(t_end, self._cv.ppy if self._cv is not None else self._px)
+        if self.time != t_end:  # within tolerance of it: the outputs belong to t_end
+            self._set_state(t_end, self._cv.ppy if self._cv is not None else self._px)
 
     def _step_cvode(self, t_end: float, tol: float) -> None:
         cv = self._cv
+        n, limit = 0, self.solver.max_num_steps
         while self.time < t_end - tol:
+            n += 1
+            if n > limit:  # CVode counts its own steps only within one call
+                raise FMUStepError(f"{self.name}: CVode failed at t={self.time:.9g} s: more than "
+                                   f"{limit} internal steps in one communication step "
+                                   f"(solver.max_num_steps)")
             t_stop = t_end
             if self.next_event is not None and self.next_event < t_end - tol:
                 t_stop = max(self.next_event, self.time)
@@ -482,7 +490,7 @@ class MEInstance(FMUBase):
                     cv._rootinfo(cv.mem, cv.roots)
                 self._handle_event("time" if time_event else "state" if root else "step")
         if self.nz:
-            self.z_prev[:] = self.get_z()
+            self._remember_z()
 
     def _step_fixed(self, t_end: float, h: float, tol: float) -> None:
         sub = self.solver.step or h
@@ -529,16 +537,9 @@ class MEInstance(FMUBase):
         if self._cv is not None:
             self._cv.free()
         try:
-            self.fmu.terminate()
+            self._free(self.fmu)
         except Exception:
-            pass
-        try:
-            self.fmu.freeInstance()
-        except Exception:
-            pass
-        finally:
-            self.log.release()
-            shutil.rmtree(self._unzipped, ignore_errors=True)
+            pass  # freeInstance failing here must not hide the run's own error
 
 
 class _Deferred:

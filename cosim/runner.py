@@ -238,9 +238,13 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                "scenario_sha256": loaded.digest(),
                "run_file": str(h5_path) if recorder is not None else None,
                "wall_time_s": wall}
-    if master is not None and master.unchecked_units:
-        summary["warnings"] = [f"units not checked (an end declares none): {c}"
-                               for c in master.unchecked_units]
+    if master is not None:
+        warnings = [f"units not checked (an end declares none): {c}" for c in master.unchecked_units]
+        warnings += list(master.interface_warnings)
+        if warnings:
+            summary["warnings"] = warnings
+        if master.unit_conversions:
+            summary["unit_conversions"] = list(master.unit_conversions)
     summary |= results
     if "real_time_factor" in summary and summary.get("sim_time_s"):
         summary["real_time_factor"] = summary["sim_time_s"] / wall if wall > 0 else None

@@ -59,6 +59,8 @@ class SolverSpec(Strict):
     max_step: Number | None = Field(None, gt=0.0, description="cvode: largest internal step [s]")
     step: Number | None = Field(None, gt=0.0, description="euler, rk4: sub-step [s] (default: "
                                                              "the communication step)")
+    max_num_steps: Count = Field(100000, ge=1, description="cvode: internal steps allowed in one "
+                                                           "communication step")
 
     @model_validator(mode="after")
     def _fits_method(self):
@@ -89,6 +91,8 @@ class ConnectionSpec(Strict):
         None, description="how a Real output feeds an Integer input")
     factor: Finite = 1.0
     offset: Finite = 0.0
+    convert_units: StrictBool = Field(True, description="false: no unit conversion (SSP's "
+                                                         "suppressUnitConversion)")
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
@@ -110,6 +114,7 @@ class Link:
     round: str | None = None
     factor: float = 1.0
     offset: float = 0.0
+    convert_units: bool = True
 
     @property
     def text(self) -> str:
@@ -144,6 +149,9 @@ DEFAULT_LIMITS = {
 
 
 class PlantSpec(Strict):
+    ssp: str | None = Field(None, description="an .ssp file (relative to the scenario) giving the "
+                                              "FMUs, connections and parameters; fmus and "
+                                              "connections given here are merged over it")
     fmus: dict[str, FMUSpec] = Field(min_length=1, description="stepped in this order")
     connections: list[str | ConnectionSpec] = Field(default_factory=list)
     # checked against the duration and each FMU's capabilities (Scenario, cosim.interface)
@@ -204,7 +212,7 @@ class PlantSpec(Strict):
         out = []
         for c in self.connections:
             if isinstance(c, ConnectionSpec):
-                out.append(Link(c.from_, c.to, c.round, c.factor, c.offset))
+                out.append(Link(c.from_, c.to, c.round, c.factor, c.offset, c.convert_units))
             else:
                 out.append(Link(*_CONNECTION.match(c).groups()))
         return out
@@ -304,7 +312,9 @@ class Scenario(Strict):
     def _consistent(self):
         h = self.plant.communication_step
         ratio = self.controller.period / h
-        if abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1:
+        # without a controller an unstated period does not constrain the step
+        ticking = self.controller.type != "none" or "period" in self.controller.model_fields_set
+        if ticking and (abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1):
             raise ValueError(f"controller.period {self.controller.period} s is not a whole "
                              f"multiple of plant.communication_step {h} s")
         if self.duration < h:
@@ -446,8 +456,19 @@ def parse_scenario(data: Any, source: str = "scenario", base_dir: Path | None = 
     """Validate one scenario mapping, plug-in sections included (sweeps not yet expanded)."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: the scenario must be a mapping of keys, got {type(data).__name__}")
+    checked = data
+    if isinstance(data.get("plant"), dict) and data["plant"].get("ssp") is not None:
+        from .ssp import SSPError, expand_plant  # the plant comes from an SSP file
+
+        try:
+            checked = dict(data, plant=expand_plant(data["plant"], base_dir or Path.cwd()))
+        except SSPError as exc:
+            raise ScenarioError(f"{source}: plant.ssp: {_one_line(str(exc))}") from None
+        except Exception as exc:  # a malformed plant around the ssp key: still one line
+            raise ScenarioError(f"{source}: plant.ssp: {type(exc).__name__}: "
+                                f"{_one_line(str(exc).splitlines()[0] if str(exc) else '')}") from None
     try:
-        scenario = Scenario.model_validate(data)
+        scenario = Scenario.model_validate(checked)
     except ValidationError as exc:
         raise _explain(exc, source) from None
     loaded = Loaded(scenario, data, source, base_dir or Path.cwd())

@@ -166,6 +166,7 @@ class LearningController(Controller):
             self.learner.tell([it.delay_s, it.magnitude_mm], self._context(period), it.J,
                               {"amplification": it.amp_mmHg / self.base_amp,
                                "mean_increase_mmHg": it.mean_mmHg - self.base_mean,
+                               "baseline_mean_mmHg": self.base_mean,
                                "settled": float(it.settled)})
             best = self._best()
             self.out.info(theta_best_delay_s=best.delay_s, theta_best_magnitude_mm=best.magnitude_mm,
@@ -247,7 +248,14 @@ class LearningController(Controller):
         if done:
             best = self._best()
             learning |= {"theta_best": {"delay_s": best.delay_s, "magnitude_mm": best.magnitude_mm},
-                         "J_best": best.J, "best_iteration": best.iteration}
+                         "J_best": best.J, "best_iteration": best.iteration,
+                         # simulated, from the first theta to the last one's score
+                         "learning_time_s": done[-1].end_s - done[0].start_s,
+                         "settle_periods": sum(it.settle_periods for it in done),
+                         # the worst point evaluated while learning (what safe BO bounds)
+                         "max_mean_increase_during_learning_pct": float(max(
+                             100.0 * (it.mean_mmHg - self.base_mean) / self.base_mean
+                             for it in done))}
         icp = {"baseline_mean_mmHg": self.base_mean, "baseline_amp_mmHg": self.base_amp}
         if self.final_means:
             means = np.array(self.final_means)

@@ -9,6 +9,7 @@ reference through the file's `roles` and `references` attributes:
 - `bo_iterations_figure`: Fig. 6, ICP and motor position during the first iterations;
 - `final_modulation_figure`: Fig. 7, the baseline and the modulation with the best reference;
 - `table3`: Table III, amplification, mean ICP increase and the optimal reference;
+- `switch_dips`: the lowest piston position right after changes of the pulse and elsewhere;
 - `learning_figures`: all of them, and nothing for a run without a learning layer.
 
 Each function writes into the folder `out` and returns the paths it wrote: figures as
@@ -198,7 +199,8 @@ def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> lis
 def table3(f: h5py.File, out: Path) -> list[Path]:
     """Table III as `learning_table.md` and `learning_table.csv`: baseline and actuated
     peak-to-peak ICP, amplification, baseline mean, the largest mean ICP increase
-    (absolute and relative), the optimal reference, the number of iterations and J_best."""
+    (absolute and relative), the optimal reference, the number of iterations, those that
+    hit the settling cap, the simulated learning time and J_best."""
     a = read_info(f)
     it = read_table(f, IterationRow)
     rows = [
@@ -212,6 +214,11 @@ def table3(f: h5py.File, out: Path) -> list[Path]:
         ("optimal reference delay", "s", a.theta_best_delay_s, ".3f"),
         ("optimal reference magnitude", "mm", a.theta_best_magnitude_mm, ".3f"),
         ("iterations", "-", len(it.iteration) if it is not None else 0, "d"),
+        ("iterations that hit the settling cap", "-",
+         int(np.sum(it.settled < 0.5)) if it is not None else 0, "d"),
+        ("learning time (simulated, first theta to last score)", "s",
+         float(np.nanmax(it.end_s) - it.start_s[0]) if it is not None and len(it.start_s)
+         else math.nan, ".0f"),
         ("J_best", "-", a.J_best, ".4g"),
     ]
     out = Path(out)
@@ -225,6 +232,31 @@ def table3(f: h5py.File, out: Path) -> list[Path]:
         writer.writerow(["quantity", "unit", "value"])
         writer.writerows([q, unit, "" if math.isnan(v) else v] for q, unit, v, _ in rows)
     return [md, csv]
+
+
+def switch_dips(f: h5py.File, after_s: float = 5.0, beats: int = 2) -> dict[str, float]:
+    """The lowest true piston position from `after_s` on in the first `beats` beats after
+    each change of the pulse (a new theta, the rest phase, the final run) and elsewhere;
+    NaN where there is no such sample."""
+    it, per, info = read_table(f, IterationRow), read_table(f, PeriodRow), read_info(f)
+    traces = f["traces"]
+    channel = roles_of(f).get("position")
+    if it is None or per is None or channel not in traces or not len(per.start_s):
+        return {"at_switches_mm": math.nan, "elsewhere_mm": math.nan}
+    n = min(len(traces["time"]), len(traces[channel]))
+    t, y = traces["time"][:n], traces[channel][:n]
+    rr = float(np.median(per.end_s - per.start_s))
+    changes = list(it.start_s) + [float(np.nanmax(it.end_s)), info.final_start_s]
+    near = np.zeros(n, dtype=bool)
+    for c in changes:
+        if not math.isnan(c):
+            near |= (t >= c - 1e-9) & (t < c + beats * rr)
+    late = t >= after_s - 1e-9
+
+    def lowest(mask):
+        return float(np.min(y[mask])) if mask.any() else math.nan
+
+    return {"at_switches_mm": lowest(late & near), "elsewhere_mm": lowest(late & ~near)}
 
 
 def learning_figures(f: h5py.File, out: Path) -> list[Path]:

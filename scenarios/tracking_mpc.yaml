@@ -30,7 +30,7 @@ controller:
   period: 0.01
   # measurements [position, ecg] and actuator current: from the roles
   options:
-    model: motor_model.json     # identified by: icpwb identify scenarios/identify.yaml
+    model: motor_model_op_flat.json  # the paper's flat structure about 0.63 mm: icpwb identify scenarios/identify.yaml --about 0.63 --structure flat
     horizon: 15
 reference:
   baseline_mm: 0.63

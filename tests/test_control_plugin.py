@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import shutil
+from dataclasses import replace
 import subprocess
 import sys
 
@@ -16,8 +17,8 @@ from control.model import IdentifiedModel
 from control.mpc import Limits
 from control.plugin import MPCPlugin, OffsetFreeMPCPlugin, PIDPlugin, ReferenceSpec
 from control.reference import PulseShape
-from control.tracking import (MPCStrategy, OffsetFreeStrategy, PIDStrategy, PulseReference,
-                              TrackingController)
+from control.tracking import (Floor, MPCStrategy, OffsetFreeStrategy, PIDStrategy,
+                              PulseReference, TrackingController)
 from cosim import plugins
 from cosim.plugins import Controller, ControllerIO, LimitView, PluginError, Roles, RunContext
 from cosim.scenario import SCENARIO_DIR
@@ -66,7 +67,9 @@ def test_options_defaults_are_todays():
     assert o.model_dump() == {
         "model": "m.json", "horizon": 15, "disturbance": "input",
         "observer_poles": (0.1, 0.15, 0.2), "state_poles": (0.5, 0.55), "periodic_memory": True,
-        "memory_lag": 2, "memory_gain": 0.5, "pid_tau_c": 0.1, "solver": "daqp"}
+        "memory_lag": 2, "memory_gain": 0.5, "memory_on_change": "reshape",
+        "undershoot_mm": 0.0, "brake_lead_s": 0.006, "guard_mm": None, "pid_tau_c": 0.1,
+        "solver": "daqp"}
     with pytest.raises(ValidationError):
         o.horizon = 20  # frozen
 
@@ -76,7 +79,8 @@ def test_options_defaults_are_todays():
     {"disturbance": "state"}, {"observer_poles": [0.1, 0.1, 0.2]}, {"observer_poles": [0.1, 0.2]},
     {"state_poles": [0.5, 1.0]}, {"state_poles": [-1.0, 0.5]}, {"periodic_memory": "yes"},
     {"memory_lag": -1}, {"memory_gain": 0.0}, {"memory_gain": 1.5}, {"pid_tau_c": math.inf},
-    {"pid_tau_c": 0.0}, {"solver": "gurobi"}])
+    {"pid_tau_c": 0.0}, {"solver": "gurobi"}, {"memory_on_change": "reset"},
+    {"undershoot_mm": -0.1}, {"brake_lead_s": 1.0}, {"guard_mm": 0.0}])
 def test_bad_options_are_refused_at_their_key(bad):
     with pytest.raises(ValidationError) as err:
         MPCPlugin.options_model.model_validate({"model": "m.json"} | bad)
@@ -123,7 +127,7 @@ def test_build_takes_channels_from_the_roles(tmp_path):
                            "horizon": 15, "qp_failures": 0, "disturbance_model": "input",
                            "periodic_memory": True,
                            "detectability_sv": pytest.approx(0.011478611837420032, rel=1e-12),
-                           "last_convergence_mm": None}
+                           "guard_trips": 0, "last_convergence_mm": None}
     explicit = _build(PIDPlugin(), tmp_path, ControllerIO(["M.pos", "P.ecg"], "M.i"))
     assert explicit.measurements == ["M.pos", "P.ecg"] and explicit.actuators == ["M.i"]
     assert explicit.summary() == {"kind": "pid", "beats": 0, "triggers_ignored": 0, "horizon": 15}
@@ -132,11 +136,13 @@ def test_build_takes_channels_from_the_roles(tmp_path):
 def test_build_limits_unbounded_where_the_scenario_sets_none(tmp_path):
     limits = {"position": LimitView("Drive.position", 0.0, 2.6),
               "current": LimitView("Drive.current", -5.0, None)}
-    mpc = _build(MPCPlugin(), tmp_path, limits=limits).strategy.mpc
+    mpc = _build(MPCPlugin(), tmp_path, limits=limits).strategy
     assert mpc.limits == Limits(pos=(0.0, 2.6), vel=(-math.inf, math.inf), u=(-5.0, math.inf))
+    # The QP's lower position bound is the floor: the pulse's trough (undershoot 0 mm).
+    assert mpc.mpc.limits == Limits(pos=(0.63, 2.6), vel=(-math.inf, math.inf), u=(-5.0, math.inf))
     pid = _build(PIDPlugin(), tmp_path, limits=limits).strategy.pid
     assert (pid.lo, pid.hi) == (-5.0, math.inf)
-    full = _build(MPCPlugin(), tmp_path).strategy.mpc
+    full = _build(MPCPlugin(), tmp_path).strategy
     assert full.limits == Limits()  # the default limits are today's MPC box
 
 
@@ -237,20 +243,157 @@ def test_strategies_against_an_unknown_bias():
     assert pos == pytest.approx(1.0, abs=1e-6) and log[3] == pytest.approx(wrong, abs=1e-6)
     gain = float(np.ravel(MODEL.C @ np.linalg.solve(np.eye(2) - MODEL.A, MODEL.B))[0])
     assert gain == pytest.approx(1.274, abs=1e-3)  # mm per A: the model's static gain
-    assert of.mm_per_unit == pytest.approx(gain, rel=1e-12)
+    assert MODEL.static_gain_mm_per_a == pytest.approx(gain, rel=1e-12)
     assert log[4] == -1.0 and math.isinf(of.convergence_mm)  # no beat: no memory yet
+
+
+def _deviation_twin(model: IdentifiedModel, position_mm: float) -> IdentifiedModel:
+    """The same (A, B) as a deviation model about `position_mm` and the current that holds
+    it there with the nominal bias: the same plant, in other coordinates."""
+    hold = position_mm / model.static_gain_mm_per_a - model.bias_at(position_mm)
+    return IdentifiedModel(A=model.A, B=model.B, C=model.C, dt=model.dt, fit_pct=0.0,
+                           validation_fit_pct=0.0, validation_nrmse_pct=0.0,
+                           validation_max_error_mm=0.0, structure=model.structure,
+                           op_position_mm=position_mm, op_current_a=hold)
+
+
+def test_the_mpc_in_deviation_variables_is_the_same_controller():
+    """About an operating point the MPC shifts position, reference, limits and current;
+    for the same plant it does what the absolute model's MPC does (up to the 1e-6 u^2 that
+    keeps the QP strictly convex: it now weighs the deviation from the holding current)."""
+    twin = _deviation_twin(MODEL, 1.0)
+    assert twin.deviation and twin.bias_at(1.0) == 0.0 and not MODEL.deviation
+    for kind in (MPCStrategy, OffsetFreeStrategy):
+        args = (DT,) if kind is OffsetFreeStrategy else ()
+        absolute, deviation = kind(MODEL, 1.0, *args), kind(twin, 1.0, *args)
+        assert deviation.mpc.limits.u == pytest.approx((-10.0 - twin.op_current_a,
+                                                        10.0 - twin.op_current_a))
+        assert deviation.mpc.limits.pos == pytest.approx((-1.0, 1.6))
+        u_abs = _closed_loop(absolute, MODEL.bias_at(1.0), 100)
+        u_dev = _closed_loop(deviation, MODEL.bias_at(1.0), 100)
+        assert u_dev[0] == pytest.approx(u_abs[0], abs=1e-5) and u_dev[0] == pytest.approx(1.0)
+
+
+def test_both_disturbance_forms_start_from_the_same_steady_state():
+    """At rest at the baseline, both observers predict the measured baseline and imply the
+    same holding current: the input form through d = bias, the output form through the
+    position offset that bias causes."""
+    forms = {kind: OffsetFreeStrategy(MODEL, 0.63, DT, disturbance=kind) for kind in ("input", "output")}
+    holds = {}
+    for kind, of in forms.items():
+        z = of.steady_state(0.63)
+        assert of.obs.Ca @ z == pytest.approx(0.63, abs=1e-12)  # predicts the baseline
+        Aa, Ba = of.obs.Aa, of.obs.Ba
+        # The current that keeps z where it is: z = Aa z + Ba u.
+        holds[kind] = float(np.linalg.lstsq(Ba[:, None], z - Aa @ z, rcond=None)[0][0])
+    assert holds["input"] == pytest.approx(holds["output"], abs=1e-9)
+    assert forms["output"].steady_state(0.63)[2] == pytest.approx(
+        MODEL.static_gain_mm_per_a * MODEL.bias_at(0.63), rel=1e-9)
 
 
 def test_offset_free_memory_only_when_periodic():
     of = OffsetFreeStrategy(MODEL, 0.63, DT, periodic_memory=False, disturbance="output",
                             observer_poles=(0.3, 0.35, 0.4))
-    assert math.isnan(of.new_period()) and of.d_unit == "mm" and of.mm_per_unit == 1.0
+    assert math.isnan(of.new_period()) and of.d_unit == "mm"
     periodic = OffsetFreeStrategy(MODEL, 0.63, DT)
     for phase in range(50):
         periodic.memory.record(phase, 0.1)
     assert math.isinf(periodic.new_period())  # the first beat: nothing to compare with
     for phase in range(50):
         periodic.memory.record(phase, 0.3)
-    # Moved halfway (memory_gain 0.5) from 0.1 towards 0.3: a change of 0.1 A, in mm.
-    assert periodic.new_period() == pytest.approx(0.1 * periodic.mm_per_unit, rel=1e-12)
-    assert periodic.summary()["last_convergence_mm"] == pytest.approx(0.1274, abs=1e-4)
+    # The change of 0.2 A in mm of position: through the model's response to it, which
+    # after 50 ticks has reached the static gain.
+    assert periodic.new_period() == pytest.approx(0.2 * MODEL.static_gain_mm_per_a, rel=1e-6)
+    assert periodic.summary()["last_convergence_mm"] == pytest.approx(0.2548, abs=1e-4)
+
+
+@pytest.mark.parametrize("gain", [0.25, 0.5, 1.0])
+def test_the_convergence_measure_does_not_depend_on_the_memory_gain(gain):
+    """max |d'_k - d_k| compares this beat's estimates with the memory used during it,
+    before the memory moves: the same estimates give the same measure whatever the gain."""
+    of = OffsetFreeStrategy(MODEL, 0.63, DT, memory_gain=gain, disturbance="output",
+                            observer_poles=(0.3, 0.35, 0.4))
+    rng = np.random.default_rng(4)
+    beats = [0.05 + 0.01 * rng.standard_normal(80) for _ in range(2)]
+    for beat in beats:
+        for phase, d in enumerate(beat):
+            of.memory.record(phase, d)
+        measure = of.new_period()
+    assert measure == pytest.approx(np.max(np.abs(beats[1] - beats[0])), rel=1e-12)
+    assert of.memory.prev[:80] == pytest.approx(beats[0] + gain * (beats[1] - beats[0]))
+
+
+def _pulse_memory(of: OffsetFreeStrategy, shape: PulseShape, rest: float = 0.02) -> np.ndarray:
+    """Two beats of a disturbance that follows the pulse (A per mm), rest level `rest`."""
+    t = np.arange(100) * DT
+    d = rest + 0.2 * (shape.position(t) - shape.baseline_mm)
+    for _ in range(2):
+        for phase, v in enumerate(d):
+            of.memory.record(phase, v)
+        of.new_period()
+    return d
+
+
+def test_a_new_pulse_reshapes_the_memory():
+    """At a change of theta the memory is delayed by the change of delay and its deviation
+    from the rest level scaled by the ratio of the magnitudes (down only); at rest it is
+    flat. 'keep' leaves it, 'clear' drops it."""
+    old = PulseShape(delay_s=0.06, magnitude_mm=1.0)
+    of = OffsetFreeStrategy(MODEL, 0.63, DT, memory_gain=1.0)
+    d = _pulse_memory(of, old)
+    of.new_shape(old, replace(old, delay_s=0.1, magnitude_mm=0.5))
+    assert of.memory.prev[:100] == pytest.approx(np.r_[np.full(4, 0.02), 0.02 + 0.5 * (d[:96] - 0.02)])
+    of.new_shape(replace(old, delay_s=0.1, magnitude_mm=0.5), replace(old, magnitude_mm=0.0))
+    assert np.allclose(of.memory.prev[:100], 0.02)  # the rest phase: no pulse remembered
+    up = OffsetFreeStrategy(MODEL, 0.63, DT, memory_gain=1.0)
+    d = _pulse_memory(up, old)
+    up.new_shape(old, replace(old, magnitude_mm=1.2))  # up: kept, not amplified
+    assert up.memory.prev[:100] == pytest.approx(d)
+    for mode, have in (("keep", True), ("clear", False)):
+        other = OffsetFreeStrategy(MODEL, 0.63, DT, memory_gain=1.0, memory_on_change=mode)
+        d = _pulse_memory(other, old)
+        other.new_shape(old, replace(old, magnitude_mm=0.0))
+        assert other.memory.have_prev is have
+        if have:
+            assert other.memory.prev[:100] == pytest.approx(d)
+
+
+def test_the_reference_stage_tells_the_strategy_of_a_new_shape():
+    seen = []
+    ref = PulseReference(PulseShape(), DT, 15, new_shape=lambda old, new: seen.append((old, new)))
+    ref.qrs = _Beats([10, 110, 210])
+    second = PulseShape(magnitude_mm=0.4)
+    for k in range(220):
+        if k in (50, 150):
+            ref.pending = second  # the second time the same shape: no change to tell
+        ref.update(k * DT, 0.0)
+    assert seen == [(PulseShape(), second)]
+
+
+def test_the_floor_holds_the_plan_above_the_trough_with_a_braking_lead():
+    """The QP's lower position bound is the pulse's trough less the undershoot, applied to
+    y + lead v; a new pulse with a negative magnitude moves it down."""
+    of = OffsetFreeStrategy(MODEL, 0.63, DT, floor=Floor(0.01, 0.006))
+    assert of.mpc.limits.pos == pytest.approx((0.62, 2.6)) and of.mpc.lead == 0.006
+    _, _, A, bl, _ = of.mpc.qp(np.array([0.7, -20.0]), np.full(15, 0.63))
+    N, g = 15, 45
+    assert np.allclose(A[N:2 * N, :N], of.mpc.gam_p + 0.006 * of.mpc.gam_v)  # after the box
+    off = of.mpc.phi_p @ [0.7, -20.0] + 0.006 * (of.mpc.phi_v @ [0.7, -20.0])
+    assert np.allclose(bl[g + N:g + 2 * N], 0.62 - off)
+    of.new_shape(PulseShape(), PulseShape(neg_magnitude_mm=0.1))
+    assert of.mpc.limits.pos == pytest.approx((0.52, 2.6))
+    assert OffsetFreeStrategy(MODEL, 0.63, DT).mpc.limits.pos == (0.0, 2.6)  # no floor
+
+
+def test_the_divergence_guard_drops_the_memory_and_counts():
+    of = OffsetFreeStrategy(MODEL, 0.63, DT, guard_mm=0.2)
+    c = TrackingController(of, PulseShape(), DT)
+    _pulse_memory(of, PulseShape())
+    u, log = np.zeros(1), np.zeros(6)
+    c.step(0.0, np.array([0.7, 0.0]), u, log)  # 0.07 mm off: nothing
+    assert of.memory.have_prev and of.guard_trips == 0
+    c.step(0.01, np.array([0.9, 0.0]), u, log)  # 0.27 mm off: dropped, this beat's record too
+    assert not of.memory.have_prev and of.guard_trips == 1
+    of.memory.record(5, 1.0)
+    assert math.isinf(of.new_period()) and not of.memory.have_prev
+    assert of.summary()["guard_trips"] == 1

@@ -6,6 +6,7 @@ import h5py
 import numpy as np
 import pytest
 
+from control.metrics import lowest_position
 from cosim.beats import mean_and_amplitude
 from cosim.plugins import Learner, LimitView, Roles, RunContext
 from cosim.recorder import open_run
@@ -15,6 +16,7 @@ from learning.bo import UCBOptimizer
 from learning.cost import cost
 from learning.io import IterationRow, PeriodRow, read_info, read_posterior, read_table
 from learning.plugin import GPUCBPlugin, LearningOptions
+from learning.report import switch_dips
 from wbtest_learning import FakeTracking, H5Sink, drive
 
 SCENARIOS = SCENARIO_DIR
@@ -28,7 +30,13 @@ def test_cost_on_hand_computed_beats():
     assert cost(p, 2.0, 15.0, 1.0, "mean") == pytest.approx(-1.0 - 1.25 / 4)
     assert cost(p, 2.0, 15.0, 0.0, "sum") == pytest.approx(-1.0)
     assert cost(np.array([15.0, 17.0]), 2.0, 16.0, 1.0, "sum") == pytest.approx(-2.0)
-    with pytest.raises(ValueError):
+    # The mean's shift itself: (15.375 - 15)^2 = 0.140625; the amplitude costs nothing.
+    assert cost(p, 2.0, 15.0, 1.0, "mean_shift") == pytest.approx(-1.0 - 0.140625)
+    assert cost(p, 2.0, 15.0, 1.0) == cost(p, 2.0, 15.0, 1.0, "mean_shift")  # the default
+    doubled = 15.0 + np.array([-1.0, 1.0, -1.0, 1.0])  # twice the amplitude, the same mean
+    assert cost(doubled, 2.0, 15.0, 1.0, "mean_shift") == 0.0
+    assert cost(doubled, 2.0, 15.0, 1.0, "mean") == pytest.approx(-1.0)  # energy: below 2x
+    with pytest.raises(ValueError, match="one of sum, mean, mean_shift"):
         cost(p, 2.0, 15.0, 1.0, "max")
 
 
@@ -177,20 +185,37 @@ def test_short_learning_run_writes_its_groups_and_summary(short_run):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, seed", [("modulation_90bpm", 1), ("modulation_90bpm", 2),
-                                        ("modulation_60bpm", 1)])
-def test_the_modulation_experiment(fmu_dir, tmp_path, name, seed):
-    """Table III in co-simulation: 20 iterations, the amplitude nearly doubled, mean kept."""
-    loaded = load_scenario(SCENARIOS / f"{name}.yaml")
-    summary = run_scenario(parse_scenario(dict(loaded.raw, seed=seed), name, loaded.base_dir), tmp_path)
+@pytest.mark.parametrize("name", ["modulation_60bpm", "modulation_90bpm"])
+def test_the_modulation_experiment(fmu_dir, tmp_path, name):
+    """Table III in co-simulation (seed 1): 20 iterations, the amplitude doubled (the mean
+    shift penalised directly), the mean kept, the piston never below the baseline."""
+    summary = run_scenario(load_scenario(SCENARIOS / f"{name}.yaml"), tmp_path)
     lb, ib, cv = summary["learning"], summary["icp"], summary["constraint_violations"]
-    print(f"\n{name} seed {seed}: amplification {ib['amplification']:.3f}, mean +"
-          f"{ib['max_mean_increase_pct']:.2f} %, theta {lb['theta_best']}, "
+    with open_run(summary["run_file"]) as f:
+        lowest = lowest_position(f, 5.0)
+        dips = switch_dips(f, 5.0)
+    print(f"\n{name}: amplification {ib['amplification']:.3f}, mean +"
+          f"{ib['max_mean_increase_pct']:.2f} %, theta {lb['theta_best']}, lowest {lowest:.3f} mm, "
+          f"{lb['unsettled_iterations']} capped, learning {lb['learning_time_s']:.0f} s of "
           f"{summary['sim_time_s']:.0f} s simulated at {summary['real_time_factor']:.0f}x real time")
-    assert lb["iterations"] == 20 and lb["complete"] and lb["unsettled_iterations"] <= 2
-    # With lambda = 1 the optimum of J trades amplitude against energy: about 1.85x here
-    # (paper: 1.885 at 60 BPM, 2.099 at 90 BPM); see the README.
-    assert 1.75 <= ib["amplification"] <= 2.1
+    assert lb["iterations"] == 20 and lb["complete"] and lb["energy"] == "mean_shift"
+    assert ib["amplification"] == pytest.approx(2.0, abs=0.05)
     assert ib["max_mean_increase_pct"] <= 1.5
-    assert cv["position"] == cv["velocity"] == cv["current"] == cv["icp"] == 0
-    assert 0.0 <= lb["theta_best"]["delay_s"] <= 0.12 and 0.6 <= lb["theta_best"]["magnitude_mm"] <= 1.1
+    assert all(v == 0 for v in cv.values())
+    assert lowest >= 0.63 - 0.05
+    # No dip at switches: the first two beats after each change of the pulse included.
+    assert min(dips.values()) == lowest and dips["at_switches_mm"] >= 0.63 - 0.05
+    assert lb["unsettled_iterations"] <= 2 and lb["learning_time_s"] < summary["sim_time_s"]
+
+
+@pytest.mark.slow
+def test_the_paper_literal_configuration_runs_safely(fmu_dir, tmp_path):
+    """The output form, the memory replaced every beat and kept at a new theta, the cost as
+    written: it learns hardly any actuation (the waveform's own energy dominates J), and
+    with the divergence guard it never leaves the position limits."""
+    summary = run_scenario(load_scenario(SCENARIOS / "modulation_90bpm_paper.yaml"), tmp_path)
+    lb, ctl = summary["learning"], summary["controller"]
+    assert summary["status"] == "complete" and lb["iterations"] == 20 and lb["energy"] == "sum"
+    assert ctl["disturbance_model"] == "output" and "guard_trips" in ctl
+    assert summary["constraint_violations"]["position"] == 0
+    assert summary["icp"]["amplification"] < 1.2

@@ -166,9 +166,12 @@ def test_learning_figures_write_every_figure_and_table_iii(tmp_path):
     assert f"| max. absolute mean ICP increase [mmHg] | {increase:.2f} |" in table
     with (out / "learning_table.csv").open(newline="") as stream:
         rows = {q: (unit, value) for q, unit, value in csv.reader(stream)}
-    assert rows.pop("quantity") == ("unit", "value") and len(rows) == 10
+    assert rows.pop("quantity") == ("unit", "value") and len(rows) == 12
     assert float(rows["amplification factor"][1]) == pytest.approx(attrs["amplification"])
     assert rows["iterations"] == ("-", str(N_ITER))
+    assert rows["iterations that hit the settling cap"] == ("-", "0")  # all settled
+    assert float(rows["learning time (simulated, first theta to last score)"][1]) == \
+        pytest.approx(N_ITER * ITER_LEN)
 
 
 def test_learning_figures_skip_a_run_without_learning(tmp_path):

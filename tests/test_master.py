@@ -111,3 +111,18 @@ def test_master_loop_has_no_name_lookups(fmu_dir, tmp_path):
         assert m.record_index.dtype == np.intp
     finally:
         m.close()
+
+
+def test_plain_fmi2_real_fmus_keep_the_bare_ctypes_ports(fmu_dir, tmp_path):
+    """The built-in plant needs no conversion, rounding or typed call: each FMU keeps the
+    RealPort of FMI 2.0 (the stepping path whose cost the benchmark measures), and the
+    master reports no conversions and no warnings."""
+    from cosim.fmu import RealPort
+
+    m = Master(scenario(THREE_FMU, tmp_path), None)
+    try:
+        assert all(type(w.out_port) is RealPort and type(w.in_port) is RealPort for w in m.wiring)
+        assert m.unit_conversions == [] and m.interface_warnings == []
+        assert m.rec_cols.size == 0 and not m.interface.measurement_conversions
+    finally:
+        m.close()

@@ -77,6 +77,33 @@ def test_recovers_a_known_spring_model():
     assert (m.a, m.b, m.k) == pytest.approx((600.0, 35000.0, 20000.0), rel=0.02)
 
 
+def test_recovers_a_known_deviation_model_and_reduces_it_to_the_flat_structure():
+    """About an operating point (x_op, holding current u_op): one input bias for all
+    segments, minus u_op; the flat model keeps the dominant pole and the static gain."""
+    a, b, k, x_op, u_op = 600.0, 35000.0, 20000.0, 0.63, 0.1
+    A, B = discrete_physical(a, b, DT, k)
+    rng = np.random.default_rng(5)
+    x, u, y = np.array([0.2, 0.0]), np.empty(3000), np.empty(3000)
+    for i in range(3000):  # deviations x from x_op; the plant needs u_op to stay there
+        y[i] = x_op + x[0] + 0.002 * rng.standard_normal()
+        u[i] = u_op + 0.5 * (x_op + 0.3 - y[i]) + 0.4 * rng.choice([-1.0, 1.0])
+        x = A @ x + B.ravel() * (u[i] - u_op)
+    m = identify(np.arange(3000) * DT, u, y, about=x_op, structure="spring")
+    assert m.deviation and m.op_position_mm == x_op and m.bias_at(x_op) == 0.0
+    assert m.op_current_a == pytest.approx(u_op, abs=2e-3)
+    assert (m.a, m.b, m.k) == pytest.approx((a, b, k), rel=0.03)
+    assert set(m.candidates) == {"spring", "flat_fit", "flat"}
+    flat = m.candidates["flat"]
+    Af, Bf = np.asarray(flat["A"]), np.asarray(flat["B"])
+    assert Bf[0, 0] == 0.0 and Af[0].tolist() == [1.0, DT]  # CB = 0: x1+ = x1 + dt x2
+    gain = lambda A_, B_: float(np.linalg.solve(np.eye(2) - A_, B_)[0, 0])
+    assert gain(Af, Bf) == pytest.approx(gain(m.A, m.B), rel=1e-12) == pytest.approx(b / k, rel=0.03)
+    assert max(abs(np.linalg.eigvals(Af))) == pytest.approx(max(abs(np.linalg.eigvals(m.A))), rel=1e-9)
+    assert flat["segment_bias_a"] == m.candidates["spring"]["segment_bias_a"]  # the same u_op
+    with pytest.raises(ValueError, match="unknown model structure 'general'"):
+        identify(np.arange(3000) * DT, u, y, about=x_op, structure="general")
+
+
 def test_identify_refuses_bad_input():
     t, u, y, _, _ = _synthetic(500.0, 25000.0, n=1000)
     with pytest.raises(ValueError, match="differ in length"):
@@ -232,3 +259,16 @@ def test_identify_command_writes_the_model(fmu_dir, tmp_path, capsys):
     # The model is the estimator's on that run file, whatever the command did around it.
     assert np.array_equal(model.A, identify_run(run_file).A)
     assert f"model written to {tmp_path / 'm.json'}" in capsys.readouterr().out
+    # --about: the deviation model in the paper's flat structure, from a new excitation.
+    args = parser.parse_args(["identify", str(scenario), "--out", str(tmp_path / "op.json"),
+                              "--runs", str(tmp_path / "runs"), "--about", "0.63",
+                              "--structure", "flat"])
+    assert args.func(args) == 0
+    op = IdentifiedModel.load(tmp_path / "op.json")
+    assert op.structure == "flat" and op.op_position_mm == 0.63 and op.B[0, 0] == 0.0
+    assert "deviations about 0.63 mm" in capsys.readouterr().out
+    # A structure the deviation fit does not offer is refused before anything runs.
+    args = parser.parse_args(["identify", str(scenario), "--about", "0.63", "--structure",
+                              "general", "--runs", str(tmp_path / "none")])
+    assert args.func(args) == 1 and not (tmp_path / "none").exists()
+    assert "--structure general: one of auto, spring, flat" in capsys.readouterr().err

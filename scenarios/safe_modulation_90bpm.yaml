@@ -1,0 +1,69 @@
+# Safe reference learning at 90 BPM (issue 12): modulation_90bpm.yaml with the safe_ucb
+# learner (learning.learners.SafeUCB). The mean-ICP rise of each point has its own GP, and
+# only points whose upper confidence bound keeps the rise under max_mean_rise_pct are
+# evaluated, starting from the safe seed (mid delay, lowest magnitude). No random points.
+name: safe_modulation_90bpm
+duration: 600.0           # s at most: the run ends when learning is done
+seed: 1
+roles:                      # what each channel means: every layer finds channels by role
+  icp: Phantom.icp
+  ecg: Phantom.ecg
+  position: Motor.position
+  velocity: Motor.velocity
+  current: Motor.current
+  balloon_volume: Balloon.volume
+plant:
+  communication_step: 0.001
+  fmus:
+    Motor: {path: builtin:Motor}
+    Balloon: {path: builtin:Balloon}
+    Phantom: {path: builtin:Phantom, parameters: {heart_rate: 90}}
+  connections:
+    - Balloon.load_force -> Motor.load_force
+    - Motor.position -> Balloon.position
+    - Phantom.icp -> Balloon.icp
+    - Balloon.volume -> Phantom.balloon_volume
+  noise:
+    Motor.position: 0.002     # mm, encoder
+    Phantom.icp: 0.01         # mmHg, pressure sensor
+    Phantom.ecg: 0.02         # mV
+controller:
+  type: offset_free_mpc
+  period: 0.01
+  # measurements [position, ecg] and actuator current: from the roles
+  options:
+    model: motor_model_op.json  # about 0.63 mm: icpwb identify scenarios/identify.yaml --about 0.63 --structure spring
+    horizon: 15
+    disturbance: input          # B_d = B, C_d = 0 (see README: tracks better than output)
+    observer_poles: [0.1, 0.15, 0.2]
+    periodic_memory: true       # d_hat of the last beat, indexed by time since trigger
+    memory_lag: 2               # ticks the estimate trails the disturbance
+    memory_gain: 0.5            # memory moves halfway to each new beat: filters noise
+reference:
+  baseline_mm: 0.63
+  delay_s: 0.06
+  rise_s: 0.06
+  up_s: 0.04
+  fall_s: 0.06
+  magnitude_mm: 1.0           # the learning layer sets delay and magnitude
+  neg_magnitude_mm: 0.0
+  down_s: 0.05
+output: {dir: ../runs}
+learning:
+  learner: safe_ucb        # a name in the icpwb.learners registry (icpwb plugins lists them)
+  iterations: 20
+  beta: 2.0                 # UCB of J, maximised over the safe set
+  max_mean_rise_pct: 1.0    # limit on each evaluated point's mean rise [% of baseline mean]
+  safe_seed: [0.1, 0.2]     # (delay s, magnitude mm): the first point, known safe
+  beta_safe: 2.0            # the rise's upper bound: mu + beta_safe * sigma
+  rise_length_scales: [0.5, 0.3]  # rise GP prior (fixed): fractions of the delay, magnitude box
+  rise_noise_pct: 0.05      # measurement scatter of the rise [%]
+  cost_lambda: 1.0
+  energy: mean_shift        # E = (p_mean - p_mean_base)^2 (see README); sum: the literal formula
+  delay_s: [0.0, 0.2]
+  magnitude_mm: [0.2, 1.25]
+  periods: 5                # counted beats per iteration
+  epsilon_mm: 0.01          # memory settled: max |d'_k - d_k| below this
+  max_settle_periods: 30    # beats waited at most; then scored anyway, flagged
+  baseline_periods: 5
+  final_periods: 10
