@@ -19,6 +19,7 @@ from . import fmi_types
 from .bus import CONSTANT, CONTROLLER
 from .fmu import FMUError
 from .plugins import LimitView
+from .signals import Signal
 from .scenario import Scenario, split_channel
 from .units import BY_NAME, ROLE_UNITS, UNCHECKED, Conversion, UnitMismatch, known, resolve
 
@@ -125,6 +126,11 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
     constants: dict[str, float] = {}
     for ch, value in plant.inputs.items():
         u, v = _unit(units, ch, "plant.inputs")
+        if isinstance(value, Signal):  # sampled by the master; a Real input only
+            u.require(v, {"input"})
+            constants[ch] = 0.0
+            driven[ch] = CONSTANT
+            continue
         var = u.require(v, {"input"}, type_=ANY)
         checked = fmi_types.check_value(var, value)
         if isinstance(checked, str):

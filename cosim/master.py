@@ -241,6 +241,9 @@ class Master:
             ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc.seed))
             ctrl.open_results(recorder)  # tables must exist before the file goes SWMR
             hb[HB_WHAT] = HB_OTHER
+        signals = self._signals(n_steps, h)
+        for idx, samples in signals:
+            self.bus[idx] = samples[0]
         self._initialise(hb)
         recorder.start()
         bus, wiring = self.bus, self.wiring
@@ -311,6 +314,8 @@ class Master:
                         hb[HB_WHAT] = HB_OTHER
                         ctl_stream.write()
                         recorder.file.flush()
+                for idx, samples in signals:  # input signals, sampled before the run
+                    bus[idx] = samples[k]
                 for i, w in enumerate(wiring):
                     hb[HB_WHAT] = i
                     take(w.in_index, out=w.in_port.values)
@@ -338,6 +343,14 @@ class Master:
         if bad is not None:
             raise FMUStepError(f"{bad} at the end of the run")
         return {"commands_clamped": saturated}
+
+    def _signals(self, n_steps: int, h: float) -> list[tuple[int, np.ndarray]]:
+        """(bus index, value at each communication point) of every input signal."""
+        from .signals import Signal
+
+        t = np.arange(n_steps + 1) * h
+        return [(self.index[ch], spec.sample(t, self.sc.seed, ch, self.loaded.base_dir))
+                for ch, spec in self.sc.plant.inputs.items() if isinstance(spec, Signal)]
 
     def _initialise(self, hb) -> None:
         for i, u in enumerate(self.units):

@@ -23,6 +23,7 @@ from pydantic import (AfterValidator, ConfigDict, Field, StrictBool,
 
 from . import plugins
 from .plugins import LimitView, PluginError, Roles, RunContext
+from .signals import Signal
 from .values import Count, Finite, Number, Strict  # noqa: F401 (plug-ins import them from here)
 
 BUILTIN = "builtin:"
@@ -156,7 +157,8 @@ class PlantSpec(Strict):
     connections: list[str | ConnectionSpec] = Field(default_factory=list)
     # checked against the duration and each FMU's capabilities (Scenario, cosim.interface)
     communication_step: Number = Field(0.001, gt=0.0)
-    inputs: dict[str, Value] = Field(default_factory=dict, description="constant inputs, "
+    inputs: dict[str, Value | Signal] = Field(default_factory=dict, description="constant inputs "
+                                             "or signals (cosim.signals), "
                                      "in the FMU's unit and type")
     noise: dict[str, Finite] = Field(default_factory=dict, description="measurement noise std")
     limits: dict[str, Limit | None] = Field(default_factory=dict,

@@ -70,3 +70,35 @@ def test_a_random_walk_is_seeded_by_seed_and_channel_and_stays_in_its_bounds():
 def test_bad_signals_are_refused_in_words(spec, match):
     with pytest.raises(ValidationError, match=match):
         Signal.model_validate(spec)
+
+
+def test_a_signal_drives_an_fmu_input_in_a_run(fmu_dir, tmp_path):
+    """A step in Balloon.position at 3 s: the run equals the constant-input run bit for bit
+    before the step and differs after it."""
+    import yaml
+
+    from cosim.recorder import open_run
+    from cosim.runner import run_scenario
+    from cosim.scenario import PLANT_ONLY, parse_scenario
+
+    base = yaml.safe_load(PLANT_ONLY.read_text()) | {"duration": 5.0}
+    stepped = yaml.safe_load(PLANT_ONLY.read_text()) | {"duration": 5.0, "name": "stepped"}
+    stepped["plant"]["inputs"] = {"Balloon.position": {"steps": [[0.0, 0.63], [3.0, 1.2]]}}
+    runs = [run_scenario(parse_scenario(d, "s.yaml", PLANT_ONLY.parent), tmp_path) for d in (base, stepped)]
+    with open_run(runs[0]["run_file"]) as a, open_run(runs[1]["run_file"]) as b:
+        t = a["traces/time"][:]
+        va, vb = a["traces/Balloon.volume"][:], b["traces/Balloon.volume"][:]
+    before, after = t <= 3.0, t > 3.2
+    assert np.array_equal(va[before], vb[before])
+    assert np.all(vb[after] > va[after] + 0.05)  # the piston moved in: the balloon inflated
+
+
+def test_a_bad_signal_spec_is_refused_with_its_path(fmu_dir, tmp_path):
+    import yaml
+
+    from cosim.scenario import PLANT_ONLY, ScenarioError, parse_scenario
+
+    data = yaml.safe_load(PLANT_ONLY.read_text())
+    data["plant"]["inputs"] = {"Balloon.position": {"ramp": {"from": 0.6, "duration_s": 1}}}
+    with pytest.raises(ScenarioError, match=r"plant\.inputs\.Balloon\.position"):
+        parse_scenario(data, "s.yaml")
