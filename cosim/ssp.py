@@ -26,7 +26,6 @@ and unit conversions, and labels each row with the time at the start of its step
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import tempfile
@@ -43,14 +42,6 @@ ANNOTATION = "org.icp-workbench.cosim"
 
 class SSPError(ValueError):
     """An SSP file the workbench cannot read or write; the message names it."""
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def cache_dir() -> Path:
@@ -110,8 +101,10 @@ def read_plant(ssp: Path) -> dict:
     except Exception as exc:
         lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
         raise SSPError(f"{ssp.name}: invalid SystemStructure.ssd ({'; '.join(lines[:2])})") from None
+    from .fmu import sha256
+
     system = ssd.system
-    target = cache_dir() / _sha256(ssp)[:16]
+    target = cache_dir() / sha256(ssp)[:16]
     if not (target / ".complete").exists():
         if target.exists():  # an extraction that did not finish
             shutil.rmtree(target, ignore_errors=True)
