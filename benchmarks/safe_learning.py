@@ -7,8 +7,7 @@ Runs scenarios/modulation_90bpm.yaml (gp_ucb) and scenarios/safe_modulation_90bp
 evaluated point (its counted beats' mean against the baseline mean, in %), and of any
 single beat while learning; how many points rose above 1 %; the first iteration whose
 amplification lies within 2.0 +- 0.1 and the best-J iteration; the final run's
-amplification and mean rise. `safe_ucb` is registered by hand when no installed entry
-point provides it.
+amplification and mean rise. `safe_ucb` comes from the package's entry points.
 """
 from __future__ import annotations
 
@@ -23,14 +22,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-
-def register_safe_ucb() -> None:
-    from cosim import plugins
-    from learning.learners import SafeUCBPlugin
-
-    if "safe_ucb" not in plugins.available(plugins.LEARNERS):
-        plugins.register(plugins.LEARNERS, "safe_ucb", SafeUCBPlugin)
 
 
 def figures(run_dir: Path, limit_pct: float = 1.0) -> dict:
@@ -64,7 +55,6 @@ def main() -> int:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1])
     ap.add_argument("--out", type=Path, default=None)
     args = ap.parse_args()
-    register_safe_ucb()
     from cosim.runner import run_scenario, with_seed
     from cosim.scenario import load_scenario
 

@@ -28,6 +28,7 @@ from pathlib import Path
 
 from .recorder import open_run, run_status
 from .scenario import load_scenario
+from .stopping import SignalTrap
 from .supervisor import DEFAULT_GRACE_S, POST_MORTEM_TIMEOUT_S, StopRequest, fmu_sha256s
 
 QUIET = {"ICPWB_QUIET": "1"}  # per-iteration lines of parallel runs would interleave
@@ -157,25 +158,6 @@ def execute(item: RunItem, stop_name: str | None = None, watchdog_s: float | Non
     return _result(item, stop, watchdog_s, grace_s)
 
 
-class _StopOnSignals:
-    """In the main thread, SIGINT/SIGTERM set the batch's stop request."""
-
-    def __init__(self, stop: StopRequest):
-        self.stop, self.previous = stop, {}
-
-    def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                if signal.getsignal(sig) is not signal.SIG_IGN:
-                    self.previous[sig] = signal.signal(sig, lambda s, f: self.stop.set(s))
-        return self
-
-    def __exit__(self, *exc):
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-        return False
-
-
 def run_batch(items: list[RunItem], jobs: int = 1, executor: str = "local",
               address: str | None = None, on_result=None, *, stop: StopRequest | None = None,
               watchdog_s: float | None = None, grace_s: float = DEFAULT_GRACE_S) -> list[RunResult]:
@@ -195,7 +177,7 @@ def run_batch(items: list[RunItem], jobs: int = 1, executor: str = "local",
         if on_result:
             on_result(res)
 
-    with _StopOnSignals(stop):
+    with SignalTrap(stop.set):
         todo = []
         for item in items:
             if stop.is_set():

@@ -34,10 +34,11 @@ def mate(reference: np.ndarray, output: np.ndarray) -> float:
 
 
 def summarise(f, roles: dict[str, str], limits: dict, references: dict[str, str],
-              wall_time_s: float) -> dict:
+              wall_time_s: float, beats: dict[str, np.ndarray] | None = None) -> dict:
     """The summary.json blocks that every run has, from an open run file; channels are
     found through the roles (role -> channel) and the controller's references
-    (role -> log channel of its reference), never by name."""
+    (role -> log channel of its reference), never by name. `beats`: the run's
+    `beat_table`, when the caller has it already."""
     traces = f["traces"]
     n = min(traces[c].shape[0] for c in traces)  # a live file: channels a block apart
     time = traces["time"][:n]
@@ -52,13 +53,13 @@ def summarise(f, roles: dict[str, str], limits: dict, references: dict[str, str]
                            if lim.channel in traces else None)
     out["constraint_violations"] = violations
     icp = {}
-    icp_ch, ecg_ch = roles.get("icp"), roles.get("ecg")
+    icp_ch = roles.get("icp")
     if icp_ch is not None and icp_ch in traces and n > 0:
         p = traces[icp_ch][:n]
         icp = {"channel": icp_ch, "mean_mmHg": float(p.mean()), "min_mmHg": float(p.min()),
                "max_mmHg": float(p.max())}
-        if ecg_ch is not None and ecg_ch in traces:
-            table = per_beat(time, p, r_peaks(time, traces[ecg_ch][:n]))
+        table = beats if beats is not None else beat_table(f, roles)
+        if table is not None:
             if table["amp"].size:
                 icp["beats"] = int(table["amp"].size)
                 icp["beat_mean_mmHg"] = float(table["mean"].mean())

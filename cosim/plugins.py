@@ -26,18 +26,8 @@ CONTROLLERS = "icpwb.controllers"
 LEARNERS = "icpwb.learners"
 COMMANDS = "icpwb.commands"  # callables add_command(subparsers) adding `icpwb` subcommands
 REPORTS = "icpwb.reports"  # callables (open run file, out folder) -> list of files written
-
-# Meanings a layer may ask for. A scenario binds any of them (and others of its own) to
-# channels in its `roles` block; nothing is ever guessed from a channel's name.
-KNOWN_ROLES = {
-    "icp": "intracranial pressure (measured, mmHg)",
-    "ecg": "ECG that triggers the pulses (mV)",
-    "position": "motor / piston position (mm)",
-    "velocity": "motor velocity (mm/s)",
-    "current": "motor current: the actuated input (A)",
-    "balloon_volume": "balloon volume (ml)",
-    "heart_rate": "heart rate (BPM)",
-}
+# The roles the workbench's own layers ask for, with their units, are cosim.units.ROLE_UNITS;
+# a scenario may bind others that a plug-in asks for.
 
 
 class PluginError(ValueError):
@@ -65,12 +55,6 @@ class Roles:
             raise PluginError(f"{who} needs the role '{role}': bind it in the scenario's roles "
                               f"block (roles: {{{role}: <fmu>.<variable>}})")
         return ch
-
-    def role_of(self, channel: str) -> str | None:
-        return next((r for r, c in self.channels.items() if c == channel), None)
-
-    def as_dict(self) -> dict[str, str]:
-        return dict(self.channels)
 
 
 @dataclass(frozen=True)
@@ -283,11 +267,6 @@ def _entry_points(group: str) -> dict[str, metadata.EntryPoint]:
     if group not in _cache:
         _cache[group] = {ep.name: ep for ep in metadata.entry_points(group=group)}
     return _cache[group]
-
-
-def refresh() -> None:
-    """Forget the entry points read so far (after installing a package at run time)."""
-    _cache.clear()
 
 
 def commands() -> list[Callable]:

@@ -22,9 +22,16 @@ from .fmu import FMUError
 from .master import HB_OTHER, HB_PHASE, HB_WHAT, Interrupted, Master, StopFlag
 from .metrics import beat_table, summarise
 from .plant import fmu_paths
-from .plugins import Controller, ControllerError, ControllerIO, PluginError, as_controller
+from .plugins import (
+    Controller,
+    ControllerError,
+    ControllerIO,
+    PluginError,
+    as_controller,
+)
 from .recorder import OutputError, Recorder, write_json_atomic
 from .scenario import Loaded, ScenarioError, parse_scenario
+from .stopping import SignalTrap
 
 PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic",
             "scikit-optimize", "daqp", "osqp")
@@ -141,31 +148,18 @@ def write_summary(path: Path, summary: dict) -> dict:
     return clean
 
 
-class _Signals:
+class _Signals(SignalTrap):
     """Ctrl-C and SIGTERM set a stop flag that the master polls; a second Ctrl-C raises
     at once. Outside the main thread (e.g. a Dask worker) signals are left alone."""
 
     def __init__(self) -> None:
+        super().__init__(self._handle, keep_ignored=False)
         self.flag = StopFlag()
-        self.previous: dict = {}
 
-    def _handle(self, signum, frame) -> None:
+    def _handle(self, signum: int) -> None:
         if signum == signal.SIGINT and self.flag.reason is not None:
             raise KeyboardInterrupt
         self.flag.reason = "interrupted by Ctrl-C" if signum == signal.SIGINT else "terminated by SIGTERM"
-
-    def __enter__(self) -> "_Signals":
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self.previous[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread
-                pass
-        return self
-
-    def __exit__(self, *exc) -> bool:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-        return False
 
 
 def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
@@ -273,8 +267,8 @@ def _finish(recorder: Recorder, status: str, error, loaded: Loaded, controller, 
         if not recorder.broken:
             f = recorder.file
             refs = dict(controller.references) if controller is not None else {}
-            results = summarise(f, dict(sc.roles), sc.limits, refs, wall)
-            table = beat_table(f, dict(sc.roles))
+            table = beat_table(f, dict(sc.roles))  # computed once: summary and /beats
+            results = summarise(f, dict(sc.roles), sc.limits, refs, wall, table)
             if beats is not None and table is not None and table["amp"].size:
                 beats.extend(np.column_stack([table["start_s"], table["mean"], table["amp"]]))
     except Exception as exc:  # the file may be damaged by the fault itself

@@ -49,6 +49,8 @@ from pathlib import Path
 from .master import HB_CONTROLLER, HB_OTHER, HB_PHASE, HB_STEPS, HB_TIME, HB_WHAT
 from .plant import fmu_paths
 from .runner import write_summary
+from .stopping import SignalTrap
+
 PHASES = {0: "setup", 1: "stepping", 2: "finishing"}
 CALLS = {0: "initialisation", 1: "doStep", 2: "termination"}
 CONTROLLER_CALLS = {0: "reset", 1: "tick", 2: "finish"}
@@ -353,7 +355,6 @@ def _forkserver():
     with _context_lock:
         if _context is None:
             import multiprocessing as mp
-
             from multiprocessing import spawn
 
             ctx = mp.get_context("forkserver")
@@ -550,30 +551,6 @@ def _forked_entry(payload: dict, conn, hb_raw) -> None:
     _forked(payload, conn, hb_raw, os.getppid())
 
 
-class _Signals:
-    """In the main thread, SIGINT and SIGTERM become stop requests while we supervise."""
-
-    def __init__(self, stop: StopRequest):
-        self.stop = stop
-        self.previous: dict = {}
-
-    def __enter__(self) -> "_Signals":
-        if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                if signal.getsignal(sig) is signal.SIG_IGN:
-                    continue  # e.g. Ctrl-C of a background job: stays ignored
-                try:
-                    self.previous[sig] = signal.signal(sig, lambda s, f: self.stop.set(s))
-                except (ValueError, OSError):
-                    pass
-        return self
-
-    def __exit__(self, *exc) -> bool:
-        for sig, handler in self.previous.items():
-            signal.signal(sig, handler)
-        return False
-
-
 def _who(hb, names: list[str]) -> tuple[str, str]:
     """(what was running, which call) from the heartbeat."""
     what, phase = int(hb[HB_WHAT]), int(hb[HB_PHASE])
@@ -654,7 +631,7 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
     stop_signum = None  # the first stop forwarded
     message = None
     hb = (0.0, HB_OTHER, 0.0, 0.0)
-    with _Signals(own_stop):
+    with SignalTrap(own_stop.set):
         try:
             child = _Child(payload, env, with_heartbeat=True)
             last_key, last_change = None, time.monotonic()
