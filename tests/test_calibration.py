@@ -16,7 +16,7 @@ def stats(fmu_dir, hr, phantom, shape=None, duration=10.0):
 
 
 @pytest.mark.parametrize("phantom", ["Phantom", "PhantomStiff"])
-@pytest.mark.parametrize("hr", [60.0, 90.0])
+@pytest.mark.parametrize("hr", [60.0, 90.0, 120.0])
 def test_resting_icp_is_calibrated(fmu_dir, phantom, hr):
     s, res = stats(fmu_dir, hr, phantom)
     assert s.mean_mmHg == pytest.approx(15.0, abs=0.3)

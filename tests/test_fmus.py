@@ -21,7 +21,7 @@ CONTRACT = {
     "Balloon": {"position": ("input", "mm"), "icp": ("input", "mmHg"), "volume": ("output", "ml"),
                 "pressure": ("output", "mmHg"), "load_force": ("output", "N")},
     "Phantom": {"balloon_volume": ("input", "ml"), "icp": ("output", "mmHg"),
-                "ecg": ("output", "mV"), "heart_rate": ("parameter", "1/min")},
+                "ecg": ("output", "mV"), "heart_rate": ("input", "1/min")},
     "Plant": {"current": ("input", "A"), "position": ("output", "mm"), "icp": ("output", "mmHg")},
 }
 CONTRACT["PhantomStiff"] = CONTRACT["Phantom"]
@@ -51,7 +51,7 @@ def test_feedthrough_is_declared(fmu_dir):
     """Outputs list exactly the inputs that reach them instantly (the master relies on it)."""
     md = read_model_description(str(fmu_dir / "Phantom.fmu"))
     deps = {o.variable.name: sorted(d.name for d in o.dependencies) for o in md.outputs}
-    assert deps == {"icp": ["balloon_volume"], "ecg": []}
+    assert deps == {"icp": ["balloon_volume", "heart_rate"], "ecg": ["heart_rate"]}
     md = read_model_description(str(fmu_dir / "Motor.fmu"))
     assert all(o.dependencies == [] for o in md.outputs)  # position, velocity are states
 
@@ -65,11 +65,16 @@ CASES = {
               ["position", "velocity", "force"], {}),
     "Balloon": ({"position": sweep(1.3, 0.6, 1.0), "icp": sweep(15.0, 0.5, 1.3)},
                 ["volume", "pressure", "load_force"], {}),
-    "Phantom": ({"balloon_volume": sweep(0.3, 0.3, 1.5)}, ["icp", "ecg", "csf_volume"],
-                {"heart_rate": 75.0}),
-    "PhantomStiff": ({"balloon_volume": sweep(0.3, 0.3, 1.5)}, ["icp", "ecg"], {"heart_rate": 75.0}),
-    "Plant": ({"current": sweep(0.7, 0.4, 1.0)}, ["position", "icp", "balloon_volume"], {}),
+    "Phantom": ({"balloon_volume": sweep(0.3, 0.3, 1.5), "heart_rate": sweep(75.0, 20.0, 0.4)},
+                ["icp", "ecg", "csf_volume"], {"t_first": 0.0}),
+    "PhantomStiff": ({"balloon_volume": sweep(0.3, 0.3, 1.5), "heart_rate": sweep(75.0, 20.0, 0.4)},
+                     ["icp", "ecg"], {"t_first": 0.0}),
+    "Plant": ({"current": sweep(0.7, 0.4, 1.0)}, ["position", "icp", "balloon_volume"],
+              {"phantom.t_first": 0.0}),
 }
+# t_first = 0: the phase equation switches at the first R peak (a kink that RK4 resolves
+# only to first order when the switch falls inside a sub-step); the convergence test is
+# about the smooth dynamics. The phantoms' heart rate sweeps 55-95 BPM within a beat.
 
 
 # Relative tolerance (of each signal's range) per RK4 sub-step. The 1 ms default is limited

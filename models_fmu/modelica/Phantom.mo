@@ -7,7 +7,7 @@ model Phantom "Brain phantom: Marmarou CSF compartment (exponential pressure-vol
   // R_out = 10 mmHg/(ml/min) (upper normal, Czosnyka et al.), I_f = 0.35 ml/min. The sinus
   // pressure sets the mean ICP, P_ref = P_ss + I_f*R_out = 15 mmHg, which is also the
   // pressure at the start (the CSF volume starts at equilibrium).
-  extends Cardiac(V_pulse = 0.503);
+  extends Cardiac(V_pulse = 0.4165);
   parameter Real E(unit="1/ml") = 0.11 "Elastance coefficient of the exponential pressure-volume law";
   parameter Real P0(unit="mmHg") = 0.0 "Reference pressure of the pressure-volume law";
   parameter Real R_out(unit="mmHg.s/ml") = 600.0 "CSF outflow resistance (10 mmHg per ml/min)";

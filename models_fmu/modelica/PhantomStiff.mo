@@ -4,7 +4,7 @@ model PhantomStiff "Stiff brain phantom: hyperbolic pressure-volume law, lower c
   // Langfitt-type curve). Its compliance at rest, V_res/(P_ref - P0) = 0.2 ml/mmHg, is
   // a third of Phantom's (0.61 ml/mmHg); the pulsatile volume is scaled down so that the
   // resting pulse amplitude is again about 1 mmHg. Same interface as Phantom.
-  extends Cardiac(V_pulse = 0.163);
+  extends Cardiac(V_pulse = 0.1372);
   parameter Real V_res(unit="ml") = 3.0 "Volume reserve: the pressure diverges at this added volume";
   parameter Real P0(unit="mmHg") = 0.0 "Reference pressure of the pressure-volume law";
   parameter Real R_out(unit="mmHg.s/ml") = 900.0 "CSF outflow resistance (15 mmHg per ml/min)";

@@ -5,6 +5,7 @@ model Plant "Monolithic reference plant: Motor + Balloon + Phantom in one model"
   Balloon balloon "Balloon catheter and fluid line";
   Phantom phantom "Brain phantom";
   input Real current(unit="A", start=0.0) "Motor current command";
+  input Real heart_rate(unit="1/min", start=60.0) "Heart rate of the phantom";
   output Real position(unit="mm") "Piston position";
   output Real velocity(unit="mm/s") "Piston velocity";
   output Real icp(unit="mmHg") "Intracranial pressure";
@@ -17,6 +18,7 @@ equation
   balloon.position = motor.position;
   balloon.icp = phantom.icp;
   phantom.balloon_volume = balloon.volume;
+  phantom.heart_rate = heart_rate;
   position = motor.position;
   velocity = motor.velocity;
   icp = phantom.icp;
