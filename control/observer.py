@@ -120,7 +120,8 @@ class Observer:
 
 
 class DisturbanceMemory:
-    """d_hat over one heartbeat, indexed by ticks since the trigger.
+    """d_hat over one heartbeat, indexed by beat phase: ticks since the trigger at the
+    beat's RR estimate.
 
     `record(phase, d)` stores this period's estimate d'; at a trigger `new_period()`
     returns the convergence measure of Algorithm 1, max_k |d'_k - d_k| against the memory
@@ -136,14 +137,22 @@ class DisturbanceMemory:
     The observer's estimate after the update at tick k has seen y(k), which reflects the
     disturbance of the step before, and its poles add a lag of their own: the caller
     records with `phase - lag` so that the memory lines up with the disturbance itself.
+
+    When the RR estimate changes at a trigger (`new_period(rr_s)`), the memory is
+    resampled from the RR it was recorded at to the new one: tick j of the next beat
+    reads the phase j*dt/rr_new, i.e. the stored tick j*rr_old/rr_new (linear
+    interpolation), so a memory recorded at 60 BPM lines up with a beat at 70 BPM. A
+    change of less than a tick over the beat is not resampled.
     """
 
-    def __init__(self, capacity: int = 400, gain: float = 1.0, effect=(1.0,)):
+    def __init__(self, capacity: int = 400, gain: float = 1.0, effect=(1.0,),
+                 resample: bool = True):
         if not 0.0 < gain <= 1.0:
             raise ValueError(f"memory gain must be in (0, 1], got {gain}")
         self.capacity = capacity
         self.gain = gain
         self.effect = np.asarray(effect, float).ravel()
+        self.resample = resample  # False: indexed by ticks since the trigger only
         self.clear()
 
     def clear(self, discard_current: bool = False) -> None:
@@ -156,13 +165,18 @@ class DisturbanceMemory:
         self.have_prev = False
         self.convergence = float("inf")
         self.discarding = discard_current
+        self.rr_s: float | None = None  # the RR estimate of the beat being recorded
+        self.resamples = 0
 
     def record(self, phase: int, d: float) -> None:
         if 0 <= phase < self.capacity and not self.discarding:
             self.cur[phase] = d
             self.cur_len = max(self.cur_len, phase + 1)
 
-    def new_period(self) -> float:
+    def new_period(self, rr_s: float | None = None) -> float:
+        """A trigger: the beat just recorded becomes the memory; `rr_s` is the RR estimate
+        for the beat that starts (None: unknown, nothing is resampled)."""
+        rr_old, self.rr_s = self.rr_s, rr_s
         if self.discarding:
             self.discarding = False
             return self.convergence
@@ -182,7 +196,24 @@ class DisturbanceMemory:
         self.prev, self.cur = self.cur, self.prev
         self.prev_len, self.cur_len = self.cur_len, 0
         self.have_prev = self.prev_len > 0
+        if self.resample and self.have_prev and rr_old and rr_s and rr_old != rr_s:
+            self._resample(rr_old / rr_s)
         return self.convergence
+
+    def _resample(self, ratio: float) -> None:
+        """Stored tick j -> j*ratio: the memory at the new RR (its length follows). A
+        change of less than one tick over the beat is left alone: at a constant rate the
+        RR estimate jitters by a sample, and interpolating would only blur the memory."""
+        n = self.prev_len
+        new_len = min(max(int(round(n / ratio)), 1), self.capacity)
+        if new_len == n:
+            return
+        src = np.minimum(np.arange(new_len) * ratio, n - 1)
+        vals = np.interp(src, np.arange(n), self.prev[:n])
+        self.prev[:new_len] = vals
+        self.prev[new_len:] = vals[-1]
+        self.prev_len = new_len
+        self.resamples += 1
 
     def rest_level(self, tail: int = 20) -> float:
         """The memory's level at rest: the median over the end of the stored beat."""

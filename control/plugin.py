@@ -40,9 +40,13 @@ class ReferenceSpec(_Section):
     magnitude_mm: Real = Field(1.0, ge=0.0)
     neg_magnitude_mm: Real = Field(0.0, ge=0.0)
     down_s: Real = Field(0.05, ge=0.0, le=1.0)
+    # seconds: the timings above hold at any heart rate (the paper's); rr: they hold at
+    # RR = rr_ref_s and scale with the RR estimate (control.tracking).
+    timing: Literal["seconds", "rr"] = "seconds"
+    rr_ref_s: Real = Field(1.0, gt=0.1, le=3.0)
 
     def shape(self) -> PulseShape:
-        return PulseShape(**self.model_dump())
+        return PulseShape(**self.model_dump(exclude={"timing", "rr_ref_s"}))
 
 
 class TrackingOptions(_Section):
@@ -59,6 +63,9 @@ class TrackingOptions(_Section):
     memory_lag: Whole = Field(2, ge=0, le=100)  # ticks
     memory_gain: Real = Field(0.5, gt=0.0, le=1.0)
     memory_on_change: Literal["reshape", "keep", "clear"] = "reshape"  # at a new pulse shape
+    # phase: the memory follows the RR estimate (resampled when it changes); ticks: indexed
+    # by ticks since the trigger only (the paper's, for a constant rate)
+    memory_index: Literal["phase", "ticks"] = "phase"
     # The MPC's plan stays above the pulse's trough less undershoot_mm (null: only the
     # position limit), judged brake_lead_s ahead at the predicted speed (control.tracking.Floor).
     undershoot_mm: Real | None = Field(0.0, ge=0.0)
@@ -148,8 +155,9 @@ class TrackingPlugin(ControllerPlugin):
         limits = Limits(pos=_box(ctx, "position"), vel=_box(ctx, "velocity"),
                         u=_box(ctx, "current"))
         strategy = self.strategy(model, options, limits, shape, ctx.period)
+        timing, rr_ref = (reference.timing, reference.rr_ref_s) if reference else ("seconds", 1.0)
         return TrackingController(strategy, shape, ctx.period, options.horizon, measurements,
-                                  actuator)
+                                  actuator, timing, rr_ref)
 
 
 class PIDPlugin(TrackingPlugin):
@@ -176,4 +184,4 @@ class OffsetFreeMPCPlugin(TrackingPlugin):
         return OffsetFreeStrategy(model, shape.baseline_mm, dt, o.horizon, limits, o.disturbance,
                                   o.observer_poles, o.periodic_memory, o.memory_lag,
                                   o.memory_gain, o.solver, o.memory_on_change, o.floor(),
-                                  shape.trough_mm, o.guard_mm)
+                                  shape.trough_mm, o.guard_mm, o.memory_index)

@@ -8,8 +8,12 @@ The strategy turns the reference into the motor current:
   * `MPCStrategy`: the MPC with a plain state observer and the identified nominal input
     bias, fixed (no disturbance model);
   * `OffsetFreeStrategy`: the MPC with the disturbance observer, whose estimates of the
-    last beat (indexed by ticks since the trigger) are fed into the next beat's
-    predictions, d_hat(k+i-T).
+    last beat (indexed by beat phase, time since the trigger over the RR estimate, and
+    resampled when the RR estimate changes) are fed into the next beat's predictions,
+    d_hat(k+i-T).
+The pulse keeps its timings in seconds after the trigger (`timing="seconds"`, the
+paper's), or scales them with the RR estimate (`timing="rr"`: the timings hold at
+`rr_ref_s` and stretch or shrink with the beat, frozen over each pulse at its trigger).
 Both MPCs work in the identified model's deviation variables (about its operating
 point, if it has one) and keep their plan above a `Floor`. A learning loop can change
 the pulse shape between beats (`request_shape`): the strategy hears of it at the
@@ -52,10 +56,16 @@ class PulseReference:
     when a pending shape takes over."""
 
     def __init__(self, shape: PulseShape, dt: float, horizon: int,
-                 new_period: Callable[[], float] = lambda: float("nan"),
-                 new_shape: Callable[[PulseShape, PulseShape], None] = lambda old, new: None):
+                 new_period: Callable[[float | None], float] = lambda rr: float("nan"),
+                 new_shape: Callable[[PulseShape, PulseShape], None] = lambda old, new: None,
+                 timing: str = "seconds", rr_ref_s: float = 1.0):
+        if timing not in ("seconds", "rr"):
+            raise ValueError(f"pulse timing must be 'seconds' or 'rr', got '{timing}'")
+        if not rr_ref_s > 0.0:
+            raise ValueError(f"rr_ref_s must be > 0, got {rr_ref_s}")
         self.shape, self.dt, self.N, self.new_period = shape, dt, horizon, new_period
         self.new_shape = new_shape
+        self.timing, self.rr_ref_s = timing, rr_ref_s
         self.pending: PulseShape | None = None
         self.on_period: Callable[[Period], None] | None = None
         self._r = np.zeros(horizon)
@@ -68,6 +78,7 @@ class PulseReference:
         self.k_trig: int | None = None
         self.beats = 0
         self.triggers_ignored = 0
+        self.stretch = 1.0  # pulse time / shape time of the running pulse (timing="rr")
 
     def update(self, t: float, ecg: float) -> tuple[bool, int]:
         """One tick: (QRS detected, ticks since the running pulse's trigger or -1)."""
@@ -78,11 +89,12 @@ class PulseReference:
         return trig, -1 if self.k_trig is None else self.k - self.k_trig
 
     def _trigger(self, t: float) -> None:
-        if self.k_trig is not None and (self.k - self.k_trig) * self.dt < self.shape.length_s:
+        if self.k_trig is not None and (self.k - self.k_trig) * self.dt < self.shape.length_s * self.stretch:
             self.triggers_ignored += 1  # a pulse is still running: no new pulse
             return
+        rr = self.qrs.rr_s
         if self.k_trig is not None:
-            conv = self.new_period()
+            conv = self.new_period(rr)
             if self.on_period is not None:
                 self.on_period(Period(self.beats, self.k_trig * self.dt, t, self.shape, conv))
         if self.pending is not None:
@@ -91,9 +103,13 @@ class PulseReference:
             self.shape, self.pending = self.pending, None
         self.k_trig = self.k
         self.beats += 1
+        if self.timing == "rr" and rr is not None:
+            self.stretch = rr / self.rr_ref_s
 
     def now(self, phase: int) -> float:
-        return self.shape.baseline_mm if phase < 0 else self.shape.position(phase * self.dt)
+        if phase < 0:
+            return self.shape.baseline_mm
+        return self.shape.position(phase * self.dt / self.stretch)
 
     def preview(self, phase: int) -> np.ndarray:
         """r_{k+1..k+N}: the current pulse, then the next one expected after one RR interval."""
@@ -102,8 +118,10 @@ class PulseReference:
             return self._r
         ahead = (phase + self._steps) * self.dt
         rr = self.qrs.rr_s
-        if rr is not None and rr > self.shape.length_s:
+        if rr is not None and rr > self.shape.length_s * self.stretch:
             ahead = np.where(ahead >= rr, ahead - rr, ahead)
+        if self.stretch != 1.0:
+            ahead /= self.stretch
         self._r[:] = self.shape.position(ahead)
         return self._r
 
@@ -131,8 +149,9 @@ class Strategy:
         """(current, QP status) for this tick; the strategy's observer sees `pos`."""
         raise NotImplementedError
 
-    def new_period(self) -> float:
-        """A beat ended: its convergence measure [mm] (nan: no memory)."""
+    def new_period(self, rr_s: float | None) -> float:
+        """A beat ended (`rr_s`: the RR estimate of the next): its convergence measure
+        [mm] (nan: no memory)."""
         return float("nan")
 
     def new_shape(self, old: PulseShape, new: PulseShape) -> None:
@@ -246,7 +265,8 @@ class OffsetFreeStrategy(_DeviationMPC):
                  observer_poles: Sequence[float] = (0.1, 0.15, 0.2), periodic_memory: bool = True,
                  memory_lag: int = 2, memory_gain: float = 0.5, solver: str = "daqp",
                  memory_on_change: str = "reshape", floor: Floor = Floor(),
-                 trough_mm: float | None = None, guard_mm: float | None = None):
+                 trough_mm: float | None = None, guard_mm: float | None = None,
+                 memory_index: str = "phase"):
         super().__init__(model, horizon, limits, solver, floor,
                          baseline_mm if trough_mm is None else trough_mm)
         A, B, C = model.A, model.B.ravel(), model.C.ravel()
@@ -267,7 +287,10 @@ class OffsetFreeStrategy(_DeviationMPC):
             effect = [C @ np.linalg.matrix_power(A, j) @ B for j in range(int(round(1.0 / dt)))]
         else:
             effect = [1.0]
-        self.memory = DisturbanceMemory(int(round(3.0 / dt)), memory_gain, effect)
+        if memory_index not in ("phase", "ticks"):
+            raise ValueError(f"memory_index must be phase or ticks, got '{memory_index}'")
+        self.memory = DisturbanceMemory(int(round(3.0 / dt)), memory_gain, effect,
+                                        resample=memory_index == "phase")
         self._d = np.zeros(horizon)
 
     def reset(self, baseline_mm: float) -> None:
@@ -316,8 +339,8 @@ class OffsetFreeStrategy(_DeviationMPC):
     def convergence_mm(self) -> float:
         return self.memory.convergence
 
-    def new_period(self) -> float:
-        return self.memory.new_period() if self.periodic else float("nan")
+    def new_period(self, rr_s: float | None) -> float:
+        return self.memory.new_period(rr_s) if self.periodic else float("nan")
 
     def new_shape(self, old: PulseShape, new: PulseShape) -> None:
         """Adapt the memory to the new pulse: delayed by the change of delay, its
@@ -337,7 +360,7 @@ class OffsetFreeStrategy(_DeviationMPC):
         conv = self.memory.convergence
         return {"qp_failures": self.mpc.failures, "disturbance_model": self.dm.kind,
                 "periodic_memory": self.periodic, "detectability_sv": self.detect_sv,
-                "guard_trips": self.guard_trips,
+                "guard_trips": self.guard_trips, "memory_resamples": self.memory.resamples,
                 "last_convergence_mm": conv if np.isfinite(conv) else None}
 
 
@@ -354,9 +377,10 @@ class TrackingController(Controller):
 
     def __init__(self, strategy: Strategy, shape: PulseShape, dt: float, horizon: int = 15,
                  measurements: Sequence[str] = ("Motor.position", "Phantom.ecg"),
-                 actuator: str = "Motor.current"):
+                 actuator: str = "Motor.current", timing: str = "seconds", rr_ref_s: float = 1.0):
         self.strategy, self.dt = strategy, dt
-        self.ref = PulseReference(shape, dt, horizon, strategy.new_period, strategy.new_shape)
+        self.ref = PulseReference(shape, dt, horizon, strategy.new_period, strategy.new_shape,
+                                  timing, rr_ref_s)
         self.measurements = list(measurements)
         self.measurement_units = dict(zip(self.measurements, ("mm", "mV")))
         self.actuators = [actuator]
@@ -391,5 +415,6 @@ class TrackingController(Controller):
     def summary(self) -> dict:
         ref = self.ref
         return ({"kind": self.strategy.kind, "beats": ref.beats,
-                 "triggers_ignored": ref.triggers_ignored, "horizon": ref.N}
+                 "triggers_ignored": ref.triggers_ignored, "horizon": ref.N,
+                 "pulse_timing": ref.timing}
                 | self.strategy.summary())

@@ -198,3 +198,27 @@ def read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
     except ValueError as exc:
         raise ValueError(f"{path}: {exc}") from None
     return np.array(times), np.array(values)
+
+
+def sample_inputs(inputs: dict, t: np.ndarray, seed: int,
+                  base_dir: Path = Path(".")) -> dict[str, np.ndarray]:
+    """Each signal of `plant.inputs` (constants are left out) sampled at times t."""
+    return {ch: spec.sample(t, seed, ch, base_dir) for ch, spec in inputs.items()
+            if isinstance(spec, Signal)}
+
+
+def record_inputs(file, inputs: dict, t: np.ndarray, seed: int, base_dir: Path,
+                  units: dict[str, str]) -> None:
+    """The sampled signals as /signals/<channel> beside /signals/time, each with its spec
+    (JSON) and unit: the profile a run was driven by, read back without the scenario."""
+    import json
+
+    samples = sample_inputs(inputs, t, seed, base_dir)
+    if not samples:
+        return
+    group = file.require_group("signals")
+    group.create_dataset("time", data=t).attrs["unit"] = "s"
+    for ch, values in samples.items():
+        ds = group.create_dataset(ch, data=values)
+        ds.attrs["unit"] = units.get(ch, "")
+        ds.attrs["spec"] = json.dumps(inputs[ch].model_dump(exclude_none=True, by_alias=True))

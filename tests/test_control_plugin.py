@@ -67,7 +67,7 @@ def test_options_defaults_are_todays():
     assert o.model_dump() == {
         "model": "m.json", "horizon": 15, "disturbance": "input",
         "observer_poles": (0.1, 0.15, 0.2), "state_poles": (0.5, 0.55), "periodic_memory": True,
-        "memory_lag": 2, "memory_gain": 0.5, "memory_on_change": "reshape",
+        "memory_lag": 2, "memory_gain": 0.5, "memory_on_change": "reshape", "memory_index": "phase",
         "undershoot_mm": 0.0, "brake_lead_s": 0.006, "guard_mm": None, "pid_tau_c": 0.1,
         "solver": "daqp"}
     with pytest.raises(ValidationError):
@@ -124,7 +124,8 @@ def test_build_takes_channels_from_the_roles(tmp_path):
                               ("d_hat", "A"), ("d_convergence_mm", "mm"), ("qp_status", "1")]
     assert c.dt == DT and c.shape.magnitude_mm == 0.5
     assert c.summary() == {"kind": "offset_free_mpc", "beats": 0, "triggers_ignored": 0,
-                           "horizon": 15, "qp_failures": 0, "disturbance_model": "input",
+                           "horizon": 15, "pulse_timing": "seconds", "qp_failures": 0,
+                           "disturbance_model": "input", "memory_resamples": 0,
                            "periodic_memory": True,
                            "detectability_sv": pytest.approx(0.011478611837420032, rel=1e-12),
                            "guard_trips": 0, "last_convergence_mm": None}
@@ -184,7 +185,7 @@ class _Beats:
 
 
 def test_reference_stage_starts_pulses_and_reports_beats():
-    ref = PulseReference(PulseShape(), DT, 15, new_period=lambda: 0.25)
+    ref = PulseReference(PulseShape(), DT, 15, new_period=lambda rr: 0.25)
     ref.qrs = _Beats([10, 20, 110, 210])
     periods = []
     ref.on_period = periods.append
@@ -294,16 +295,16 @@ def test_both_disturbance_forms_start_from_the_same_steady_state():
 def test_offset_free_memory_only_when_periodic():
     of = OffsetFreeStrategy(MODEL, 0.63, DT, periodic_memory=False, disturbance="output",
                             observer_poles=(0.3, 0.35, 0.4))
-    assert math.isnan(of.new_period()) and of.d_unit == "mm"
+    assert math.isnan(of.new_period(None)) and of.d_unit == "mm"
     periodic = OffsetFreeStrategy(MODEL, 0.63, DT)
     for phase in range(50):
         periodic.memory.record(phase, 0.1)
-    assert math.isinf(periodic.new_period())  # the first beat: nothing to compare with
+    assert math.isinf(periodic.new_period(None))  # the first beat: nothing to compare with
     for phase in range(50):
         periodic.memory.record(phase, 0.3)
     # The change of 0.2 A in mm of position: through the model's response to it, which
     # after 50 ticks has reached the static gain.
-    assert periodic.new_period() == pytest.approx(0.2 * MODEL.static_gain_mm_per_a, rel=1e-6)
+    assert periodic.new_period(None) == pytest.approx(0.2 * MODEL.static_gain_mm_per_a, rel=1e-6)
     assert periodic.summary()["last_convergence_mm"] == pytest.approx(0.2548, abs=1e-4)
 
 
@@ -318,7 +319,7 @@ def test_the_convergence_measure_does_not_depend_on_the_memory_gain(gain):
     for beat in beats:
         for phase, d in enumerate(beat):
             of.memory.record(phase, d)
-        measure = of.new_period()
+        measure = of.new_period(None)
     assert measure == pytest.approx(np.max(np.abs(beats[1] - beats[0])), rel=1e-12)
     assert of.memory.prev[:80] == pytest.approx(beats[0] + gain * (beats[1] - beats[0]))
 
@@ -330,7 +331,7 @@ def _pulse_memory(of: OffsetFreeStrategy, shape: PulseShape, rest: float = 0.02)
     for _ in range(2):
         for phase, v in enumerate(d):
             of.memory.record(phase, v)
-        of.new_period()
+        of.new_period(None)
     return d
 
 
@@ -395,5 +396,5 @@ def test_the_divergence_guard_drops_the_memory_and_counts():
     c.step(0.01, np.array([0.9, 0.0]), u, log)  # 0.27 mm off: dropped, this beat's record too
     assert not of.memory.have_prev and of.guard_trips == 1
     of.memory.record(5, 1.0)
-    assert math.isinf(of.new_period()) and not of.memory.have_prev
+    assert math.isinf(of.new_period(None)) and not of.memory.have_prev
     assert of.summary()["guard_trips"] == 1

@@ -1,0 +1,53 @@
+# Tracking under a changing heart rate: the offset-free MPC of tracking_offset_free_mpc.yaml
+# while the phantom's heart rate ramps from 60 to 120 BPM (10-50 s) and stays there. The
+# QRS trigger and its RR estimate follow the rate; the periodic memory is indexed by beat
+# phase (time since trigger over the RR estimate) and resampled as the beats shorten.
+name: tracking_hr_ramp
+duration: 60.0
+seed: 1
+roles:                      # what each channel means: every layer finds channels by role
+  icp: Phantom.icp
+  ecg: Phantom.ecg
+  position: Motor.position
+  velocity: Motor.velocity
+  current: Motor.current
+  balloon_volume: Balloon.volume
+plant:
+  communication_step: 0.001
+  fmus:
+    Motor: {path: builtin:Motor}
+    Balloon: {path: builtin:Balloon}
+    Phantom: {path: builtin:Phantom}
+  connections:
+    - Balloon.load_force -> Motor.load_force
+    - Motor.position -> Balloon.position
+    - Phantom.icp -> Balloon.icp
+    - Balloon.volume -> Phantom.balloon_volume
+  inputs:
+    Phantom.heart_rate: {ramp: {from: 60, to: 120, start_s: 10, duration_s: 40}}
+  noise:
+    Motor.position: 0.002     # mm, encoder
+    Phantom.ecg: 0.02         # mV
+controller:
+  type: offset_free_mpc
+  period: 0.01
+  # measurements [position, ecg] and actuator current: from the roles
+  options:
+    model: motor_model_op.json  # about 0.63 mm: icpwb identify scenarios/identify.yaml --about 0.63 --structure spring
+    horizon: 15
+    disturbance: input          # B_d = B, C_d = 0 (see README: robust where the output form is not)
+    observer_poles: [0.1, 0.15, 0.2]
+    periodic_memory: true       # d_hat of the last beat, indexed by time since trigger
+    memory_lag: 2               # ticks the estimate trails the disturbance
+    memory_gain: 0.5            # memory moves halfway to each new beat: filters noise
+    # defaults: memory_on_change: reshape, undershoot_mm: 0.0, brake_lead_s: 0.006 (README)
+reference:
+  baseline_mm: 0.63
+  delay_s: 0.06
+  rise_s: 0.06
+  up_s: 0.04
+  fall_s: 0.06
+  magnitude_mm: 0.5
+  neg_magnitude_mm: 0.0
+  down_s: 0.05
+output: {dir: ../runs}
