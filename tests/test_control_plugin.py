@@ -131,7 +131,8 @@ def test_build_takes_channels_from_the_roles(tmp_path):
                            "guard_trips": 0, "last_convergence_mm": None}
     explicit = _build(PIDPlugin(), tmp_path, ControllerIO(["M.pos", "P.ecg"], "M.i"))
     assert explicit.measurements == ["M.pos", "P.ecg"] and explicit.actuators == ["M.i"]
-    assert explicit.summary() == {"kind": "pid", "beats": 0, "triggers_ignored": 0, "horizon": 15}
+    assert explicit.summary() == {"kind": "pid", "beats": 0, "triggers_ignored": 0, "horizon": 15,
+                                  "pulse_timing": "seconds"}
 
 
 def test_build_limits_unbounded_where_the_scenario_sets_none(tmp_path):
