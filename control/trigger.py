@@ -84,6 +84,7 @@ class QRSDetector:
         Order 1 detects about 10 ms earlier but passes more noise above 15 Hz, which the
         derivative amplifies; order 2 gives a 1.2-1.5x better QRS-to-noise ratio.
     rr_history: number of recent RR intervals used for `rr_s`.
+    rr_trend: extrapolate the trend of the intervals to the next beat (see `rr_s`).
     relearn_s: with no beat at all (trigger or search-back) for this long [s], the
         detector learns its thresholds again (None: never). It must exceed 1.66 times the
         longest RR interval, so that the search-back has had its chance first.
@@ -96,7 +97,7 @@ class QRSDetector:
     def __init__(self, fs: float = 100.0, refractory_s: float = 0.25,
                  band_hz: Sequence[float] = (5.0, 15.0), window_s: float = 0.15,
                  learn_s: float = 2.0, *, order: int = 2, rr_history: int = 8,
-                 relearn_s: float | None = 5.0) -> None:
+                 relearn_s: float | None = 5.0, rr_trend: bool = True) -> None:
         lo, hi = (float(f) for f in band_hz)
         if not fs > 0.0:
             raise ValueError(f"fs must be > 0, got {fs}")
@@ -127,6 +128,7 @@ class QRSDetector:
         self._n_learn = max(1, round(learn_s * fs))
         self._n_relearn = round(relearn_s * fs) if relearn_s is not None else None
         self._rr_history = int(rr_history)
+        self._rr_trend = bool(rr_trend)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -167,7 +169,10 @@ class QRSDetector:
 
         The median of the last `rr_history` RR intervals rejects a missed or an extra
         beat. The RR intervals come from linearly interpolated threshold crossings, so
-        they are not quantised to the 1/fs tick.
+        they are not quantised to the 1/fs tick. A median lags a changing rate by half
+        its window; with `rr_trend` the median step between successive intervals (a
+        robust slope, as Theil-Sen's) carries it forward to the next beat: median +
+        slope * (n + 1)/2. At a constant rate the slope is the jitter's, about zero.
         """
         return self._rr_est
 
@@ -276,6 +281,10 @@ class QRSDetector:
         if self._last_trigger_t is not None:
             self._rr.append(t_cross - self._last_trigger_t)
             self._rr_est = median(self._rr)
+            if self._rr_trend and len(self._rr) >= 3:
+                rr = list(self._rr)
+                slope = median([b - a for a, b in zip(rr, rr[1:])])
+                self._rr_est += slope * (len(rr) + 1) / 2.0
         self._last_trigger_t = t_cross
         self._last_beat_n = self._last_found_n = n
         self._in_qrs = True

@@ -66,7 +66,16 @@ def print_summary(s: dict) -> None:
     print(f"{s['scenario']}: {s['status']}  sim {s.get('sim_time_s', 0):.1f} s in "
           f"{s.get('wall_time_s', 0):.2f} s wall ({(s.get('real_time_factor') or 0):.1f}x real time)")
     learning = s.get("learning") or {}
-    if "amplification" in icp:
+    if learning.get("evaluation"):
+        print(f"  {learning.get('iterations')} iterations; per stage (contextual | theta* of "
+              f"the first stage):")
+        for e in learning["evaluation"]:
+            lo, hi = e["heart_rate_bpm"]
+            print(f"    {e['label']:<20} {lo:6.1f}-{hi:6.1f} BPM {'trained' if e['trained'] else 'unseen '}"
+                  f"  amplification {e['amplification']:.3f}, max mean increase "
+                  f"{e['max_mean_increase_pct']:.2f} % | {e.get('non_contextual_amplification', float('nan')):.3f}, "
+                  f"{e.get('non_contextual_max_mean_increase_pct', float('nan')):.2f} %")
+    elif "amplification" in icp:
         print(f"  ICP baseline: mean {icp['baseline_mean_mmHg']:.3f} mmHg, peak-to-peak "
               f"{icp['baseline_amp_mmHg']:.3f} mmHg; actuated: mean {icp['actuated_mean_mmHg']:.3f}"
               f" mmHg, peak-to-peak {icp['actuated_amp_mmHg']:.3f} mmHg")

@@ -48,11 +48,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 from pydantic import Field, model_validator
 
-from cosim.plugins import Learner
+from cosim.plugins import Controller, Learner, RunContext
 from cosim.scenario import Finite
 
 from .io import Posterior
 from .plugin import EpisodicLearnerPlugin, LearningOptions
+from .schedule import ScheduledLearningController, Stage
 
 if TYPE_CHECKING:  # scikit-learn and skopt are imported only by a run that learns
     from sklearn.gaussian_process import GaussianProcessRegressor
@@ -394,19 +395,51 @@ class SafeUCB(_Told):
 class ContextualLearningOptions(LearningOptions):
     heart_rate_bpm: tuple[Finite, Finite] = Field(
         (40.0, 160.0), description="range that scales the heart-rate input of the GP [BPM]")
+    schedule: list[Stage] | None = Field(
+        None, min_length=1, description="stages at set heart rates (learning.schedule)")
+    rate_slew_bpm_per_s: Finite = Field(3.0, gt=0.0, description="how fast the schedule moves the rate")
 
     @model_validator(mode="after")
     def _rate_range(self):
         lo, hi = self.heart_rate_bpm
         if not 0 < lo < hi:
             raise ValueError(f"heart_rate_bpm: need 0 < {lo} < {hi}")
+        if self.schedule:
+            total = sum(st.iterations for st in self.schedule)
+            if self.schedule[0].iterations < 1:
+                raise ValueError("schedule: the first stage must learn (iterations >= 1)")
+            if total != self.iterations:
+                raise ValueError(f"iterations ({self.iterations}) must equal the schedule's "
+                                 f"total ({total})")
+            labels = [st.label for st in self.schedule]
+            if len(set(labels)) != len(labels):
+                raise ValueError(f"schedule: stage labels must be unique, got {labels}")
+            for st in self.schedule:
+                if not all(lo <= r <= hi for r in st.rates):
+                    raise ValueError(f"schedule '{st.label}': {st.heart_rate_bpm} BPM is outside "
+                                     f"heart_rate_bpm {list(self.heart_rate_bpm)}")
         return self
 
 
 class ContextualUCBPlugin(EpisodicLearnerPlugin):
-    """CGP-UCB (`ContextualUCB`) in Algorithm 1."""
+    """CGP-UCB (`ContextualUCB`) in Algorithm 1; with a `schedule`, over the stages of
+    `learning.schedule` (the loop drives the `heart_rate` role)."""
 
     options_model = ContextualLearningOptions
+
+    def check(self, options: ContextualLearningOptions, ctx: RunContext) -> None:
+        super().check(options, ctx)
+        if options.schedule:
+            ctx.roles.require("heart_rate", "learning.schedule")
+
+    def attach(self, controller: Controller, options: ContextualLearningOptions,
+               ctx: RunContext) -> Controller:
+        if not options.schedule:
+            return super().attach(controller, options, ctx)
+        plain = super().attach(controller, options, ctx)  # the same checks
+        return ScheduledLearningController(
+            controller, options, plain.make_learner, ctx.roles.require("icp", "learning"),
+            ctx.roles.require("heart_rate", "learning.schedule"), say=ctx.say)
 
     def make_learner(self, options: ContextualLearningOptions, seed: int) -> Learner:
         return ContextualUCB([tuple(options.delay_s), tuple(options.magnitude_mm)],

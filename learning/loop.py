@@ -102,13 +102,21 @@ class LearningController(Controller):
         log[self.n_track_log + 1] = self._counted_flag
 
     # -- per beat ------------------------------------------------------------------
-    def _on_period(self, period: Period) -> None:
+    def _beat_icp(self) -> tuple[np.ndarray, float, float] | None:
+        """The ICP samples of the beat that just ended, its mean and peak-to-peak (None
+        for a beat too short to judge)."""
         p = self.icp[: self.n_icp].copy()
         self.n_icp = 0
         self.beats_seen += 1
         if p.size < 10:
+            return None
+        return (p, *mean_and_amplitude(p))
+
+    def _on_period(self, period: Period) -> None:
+        beat = self._beat_icp()
+        if beat is None:
             return
-        mean, amp = mean_and_amplitude(p)
+        p, mean, amp = beat
         if self.phase == "baseline":
             self._baseline(period, mean, amp)
         elif self.phase == "learning":
@@ -163,7 +171,7 @@ class LearningController(Controller):
                 self.out.period(row)
             self.out.iteration(it)
             t0 = time.perf_counter()
-            self.learner.tell([it.delay_s, it.magnitude_mm], self._context(period), it.J,
+            self.learner.tell([it.delay_s, it.magnitude_mm], self._counted_context(it), it.J,
                               {"amplification": it.amp_mmHg / self.base_amp,
                                "mean_increase_mmHg": it.mean_mmHg - self.base_mean,
                                "baseline_mean_mmHg": self.base_mean,
@@ -171,10 +179,10 @@ class LearningController(Controller):
             best = self._best()
             self.out.info(theta_best_delay_s=best.delay_s, theta_best_magnitude_mm=best.magnitude_mm,
                           J_best=best.J)
-            if len(self.iterations) < spec.iterations:
+            if len(self.iterations) < self._learning_target():
                 self._next_theta(period, posterior=True)
             else:
-                self._start_final(period.end_s, best)
+                self._learning_done(period, best)
             self.gp_s += time.perf_counter() - t0
             self.say(f"iteration {it.iteration:2d}/{spec.iterations}: delay {it.delay_s:.3f} s, "
                      f"magnitude {it.magnitude_mm:.3f} mm -> J {it.J:+.4f} "
@@ -184,7 +192,22 @@ class LearningController(Controller):
 
     @staticmethod
     def _context(period: Period) -> dict[str, float]:
-        return {"t_s": period.end_s, "rr_s": period.end_s - period.start_s}
+        """What the learner is asked in: the beat that just ended."""
+        rr = period.end_s - period.start_s
+        return {"t_s": period.end_s, "rr_s": rr, "heart_rate_bpm": 60.0 / rr}
+
+    @staticmethod
+    def _counted_context(it: Iteration) -> dict[str, float]:
+        """What a J was measured in: the mean RR of the beats it was scored on."""
+        rr = float(np.mean([row.end_s - row.start_s for row in it.periods if row.counted]))
+        return {"t_s": it.periods[-1].end_s, "rr_s": rr, "heart_rate_bpm": 60.0 / rr}
+
+    def _learning_target(self) -> int:
+        """Iterations to finish before `_learning_done`."""
+        return self.spec.iterations
+
+    def _learning_done(self, period: Period, best: Iteration) -> None:
+        self._start_final(period.end_s, best)
 
     def _best(self) -> Iteration:
         done = [it for it in self.iterations if np.isfinite(it.J)]

@@ -10,6 +10,10 @@ reference through the file's `roles` and `references` attributes:
 - `final_modulation_figure`: Fig. 7, the baseline and the modulation with the best reference;
 - `table3`: Table III, amplification, mean ICP increase and the optimal reference;
 - `switch_dips`: the lowest piston position right after changes of the pulse and elsewhere;
+- `contextual_figure`: learning over heart rates (learning.schedule): J against the heart
+  rate it was scored at, the recommended theta against heart rate, and each stage's
+  amplification and mean rise beside those of theta* of the first stage;
+- `safe_set_figure`: safe BO's safe set (where the acquisition is defined) growing;
 - `learning_figures`: all of them, and nothing for a run without a learning layer.
 
 Each function writes into the folder `out` and returns the paths it wrote: figures as
@@ -265,4 +269,102 @@ def learning_figures(f: h5py.File, out: Path) -> list[Path]:
         return []
     out = Path(out)
     return (bo_posterior_figure(f, out) + bo_iterations_figure(f, out)
-            + final_modulation_figure(f, out) + table3(f, out))
+            + final_modulation_figure(f, out) + table3(f, out) + contextual_figure(f, out)
+            + safe_set_figure(f, out))
+
+
+def _iteration_rates(f: h5py.File) -> np.ndarray | None:
+    """The heart rate [BPM] each iteration's J was scored at: 60 / mean RR of its
+    counted beats (NaN for an iteration without any)."""
+    it, periods = read_table(f, IterationRow), read_table(f, PeriodRow)
+    if it is None or periods is None:
+        return None
+    rr = periods.end_s - periods.start_s
+    out = np.full(len(it.iteration), np.nan)
+    for i, number in enumerate(it.iteration):
+        sel = (periods.iteration == number) & (periods.counted > 0.5)
+        if sel.any():
+            out[i] = 60.0 / float(np.mean(rr[sel]))
+    return out
+
+
+def contextual_figure(f: h5py.File, out: Path) -> list[Path]:
+    """Learning over heart rates, from /learning/evaluation and the iterations."""
+    import json
+
+    from .schedule import PASSES, EvaluationRow, evaluation_entries
+
+    rows = read_table(f, EvaluationRow)
+    if rows is None or not len(rows.stage):
+        return []
+    stages = json.loads(f[EvaluationRow.PATH].attrs["stages"])
+    entries = evaluation_entries(rows, stages)
+    it, rates = read_table(f, IterationRow), _iteration_rates(f)
+    plt = pyplot()
+    fig, (ax_j, ax_th, ax_e) = plt.subplots(1, 3, figsize=(15, 4.2))
+    if it is not None and rates is not None:
+        sc = ax_j.scatter(rates, it.J, c=it.magnitude_mm, cmap="viridis", s=28, edgecolors="k",
+                          linewidths=0.4)
+        fig.colorbar(sc, ax=ax_j, label="magnitude [mm]")
+    ax_j.set(xlabel="heart rate [BPM] (of the counted beats)", ylabel="J",
+             title="J of each iteration against heart rate")
+    ctx = rows.kind == PASSES.index("contextual")
+    fixed = rows.kind == PASSES.index("fixed")
+    ax_th.plot(rows.heart_rate_bpm[ctx], rows.magnitude_mm[ctx], "o", ms=4, color="C0",
+               label="recommended magnitude [mm]")
+    ax_th.plot(rows.heart_rate_bpm[ctx], 10 * rows.delay_s[ctx], "s", ms=4, color="C1",
+               label="recommended delay [10^-1 s]")
+    if fixed.any():
+        ax_th.axhline(rows.magnitude_mm[fixed][0], color="C0", ls="--", lw=1,
+                      label="theta* of the first stage")
+        ax_th.axhline(10 * rows.delay_s[fixed][0], color="C1", ls="--", lw=1)
+    ax_th.set(xlabel="heart rate [BPM] (of the beat)", title="recommended theta against heart rate")
+    ax_th.legend(fontsize=7)
+    x = np.arange(len(entries))
+    ax_e.axhspan(1.9, 2.1, color="C2", alpha=0.12, lw=0, label="2.0 +- 0.1")
+    ax_e.bar(x - 0.2, [e["amplification"] for e in entries], 0.4, label="contextual")
+    ax_e.bar(x + 0.2, [e.get("non_contextual_amplification", np.nan) for e in entries], 0.4,
+             label="theta* of the first stage")
+    for i, e in enumerate(entries):
+        for dx, key in ((-0.2, "max_mean_increase_pct"), (0.2, "non_contextual_max_mean_increase_pct")):
+            ax_e.text(i + dx, 1.52, f"{e.get(key, np.nan):.2f} %", ha="center", va="bottom",
+                      fontsize=7, color="w")
+    ax_e.set_ylim(1.5, 2.25)
+    ax_e.set_xticks(x, [f"{e['label']}{'' if e['trained'] else ' (unseen)'}" for e in entries],
+                    rotation=20, fontsize=7)
+    ax_e.set(ylabel="amplification", title="per stage (numbers: max mean rise)")
+    ax_e.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    return save_figure(fig, out, "contextual_learning")
+
+
+def safe_set_figure(f: h5py.File, out: Path) -> list[Path]:
+    """The safe set of safe BO (cells where the stored acquisition is finite) after each
+    snapshot: its share of the box over iterations, and its outline at a few snapshots
+    with the points evaluated so far. Nothing for a learner without a safe set."""
+    snapshots = read_posterior(f)
+    if snapshots is None:
+        return []
+    delay, magnitude, snap, post = snapshots
+    safe = np.isfinite(np.asarray(post.acquisition))
+    if safe.all():
+        return []
+    after = snap.after_iteration.astype(int)
+    evaluated = read_table(f, IterationRow)
+    plt = pyplot()
+    fig, (ax_a, ax_s) = plt.subplots(1, 2, figsize=(11, 4.2))
+    ax_a.plot(after, 100.0 * safe.reshape(len(after), -1).mean(axis=1), "o-")
+    ax_a.set(xlabel="evaluations", ylabel="safe set [% of the box]", title="safe set growing")
+    cols = _snapshots(len(after))
+    for j, k in enumerate(cols):
+        ax_s.contour(delay, magnitude, safe[k].astype(float), levels=[0.5],
+                     colors=[pyplot().cm.viridis(j / max(len(cols) - 1, 1))])
+        ax_s.plot([], [], color=pyplot().cm.viridis(j / max(len(cols) - 1, 1)),
+                  label=f"after {after[k]}")
+    if evaluated is not None:
+        ax_s.plot(evaluated.delay_s, evaluated.magnitude_mm, "o", ms=4, color="red",
+                  mec="white", mew=0.5, label="evaluated points")
+    ax_s.set(xlabel="delay [s]", ylabel="magnitude [mm]", title="safe set outline")
+    ax_s.legend(fontsize=7)
+    fig.tight_layout()
+    return save_figure(fig, out, "safe_set")

@@ -54,8 +54,10 @@ partial model Cardiac "Cardiac drive shared by the brain phantoms: synthetic ECG
   Real rr(unit="s") "Beat period";
   Real sq(unit="1") "Systolic timing scale sqrt(RR / 1 s)";
 equation
-  omega = 2.0 * pi * heart_rate / 60.0;
-  rr = 60.0 / heart_rate;
+  // The wave shapes need a positive rate (a rate of 0, e.g. an input not yet driven,
+  // freezes the phase); below 1 BPM they keep the 1-BPM shape.
+  omega = 2.0 * pi * max(heart_rate, 1.0) / 60.0;
+  rr = 60.0 / max(heart_rate, 1.0);
   sq = sqrt(rr);
   der(beat) = if time < t_first then 0.0 else heart_rate / 60.0;
   phase = if time < t_first then omega * (time - t_first) else 2.0 * pi * beat;
