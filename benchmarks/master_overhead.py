@@ -5,14 +5,22 @@ step, Phantom.icp -> Balloon.icp, Balloon.volume -> Phantom.balloon_volume, Ball
 0.63, heart_rate 60) is run, in one process and R interleaved repetitions, by:
 
 1. the workbench master: cosim.runner.run_scenario end to end (FMU loading, HDF5 run file,
-   summary), and Master.run alone (the stepping loop with its HDF5 traces);
+   summary), and Master.run alone (the stepping loop with its HDF5 traces), once with the
+   compiled stepping loop (cosim.ckernel) and once with the Python loop;
 2. fmpy.simulate_fmu on each FMU alone with constant inputs (no coupling: a reference for
    the cost of fmpy's own loop), the two times summed;
 3. a bare loop: the two FMU2Slave instances coupled by hand (setReal/doStep/getReal per step,
    value references resolved once, only the ICP kept in a preallocated array).
 
-It prints medians and minima, microseconds per communication step, the ratios, checks that
-the master's and the bare loop's ICP traces agree, and profiles one Master.run.
+4. the C floor: each FMU's own fmi2DoStep called from C (benchmarks/c/step_floor.c, with
+   the constant inputs of 2.), the two mean step times summed.
+
+It prints medians and minima, microseconds per communication step, the ratios (targets:
+compiled Master.run <= 2.0x the C floor and <= 0.25x the bare loop), the part of the
+compiled Master.run spent appending trace blocks to HDF5, checks that the two masters'
+traces are bit-identical and agree with the bare loop's ICP, and profiles one Master.run.
+`--json PATH` writes the medians of the same run (master_us_per_step is the compiled
+Master.run) so that the ratios can be checked by a script.
 
 A second part compares FMI versions and interfaces on one model: the test suite's
 hand-written SI phantom (tests/c_fmus.py, one RK4 sub-step per 1 ms step) built as FMI 2.0
@@ -22,15 +30,19 @@ Boolean ones), and the Model Exchange one also by fmpy.simulate_fmu (both with C
 rtol 1e-6, outputs every 1 ms).
 
     python benchmarks/master_overhead.py [--duration S] [--repeats R] [--fmu-dir DIR] [--no-versions]
+                                         [--json PATH]
 """
 from __future__ import annotations
 
 import argparse
 import cProfile
+import json
 import os
 import platform
 import pstats
+import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -45,6 +57,8 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.model_description import ModelDescription
 
+from cosim import ckernel
+from cosim import recorder as recorder_mod
 from cosim.master import Master
 from cosim.recorder import Recorder
 from cosim.runner import run_scenario
@@ -52,7 +66,12 @@ from cosim.scenario import Loaded, load_scenario, parse_scenario
 from models_fmu.build import build_all
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "plant_only.yaml"
+FLOOR_SOURCE = Path(__file__).resolve().parent / "c" / "step_floor.c"
 POSITION, HEART_RATE = 0.63, 60.0
+COMPILED = "Master.run compiled (stepping + traces)"
+PYTHON = "Master.run python (stepping + traces)"
+FLOOR = "C floor: doStep from C (both FMUs summed)"
+STEPPING = "Master.run compiled less HDF5 appends"
 # Constant inputs/parameters of each FMU when simulate_fmu runs it alone.
 ALONE: dict[str, dict[str, float]] = {
     "Balloon": {"position": POSITION, "icp": 15.0},
@@ -91,20 +110,56 @@ def time_run_scenario(loaded: Loaded, out: Path) -> float:
     return summary["wall_time_s"] / summary["sim_time_s"] * loaded.scenario.duration
 
 
-def time_master_loop(loaded: Loaded, run_file: Path, profiler: cProfile.Profile | None = None) -> float:
-    """Master.run alone (initialisation, stepping, HDF5 traces); FMU loading is outside."""
-    master = Master(loaded, None)
+def time_master_loop(loaded: Loaded, run_file: Path, profiler: cProfile.Profile | None = None,
+                     loop: str = "auto", writes: list[float] | None = None) -> float:
+    """Master.run alone (initialisation, stepping, HDF5 traces); FMU loading is outside.
+    `loop`: the master's stepping loop; `writes` gets the seconds spent appending trace
+    blocks to the file."""
+    master = Master(loaded, None, loop=loop)
     recorder = Recorder(run_file, {})
+    stream_write = recorder_mod.Stream.write
+    spent = [0.0]
+
+    def timed_write(stream) -> None:
+        t = time.perf_counter()
+        stream_write(stream)
+        spent[0] += time.perf_counter() - t
+
+    recorder_mod.Stream.write = timed_write
     try:
         t0 = time.perf_counter()
         if profiler is not None:
             profiler.runcall(master.run, recorder)
         else:
-            master.run(recorder)
-        return time.perf_counter() - t0
+            counters = master.run(recorder)
+            if loop != "auto" and counters["master_loop"] != loop:
+                raise RuntimeError(f"Master.run used the {counters['master_loop']} loop, not {loop}")
+        wall = time.perf_counter() - t0
+        if writes is not None:
+            writes.append(spent[0])
+        return wall
     finally:
+        recorder_mod.Stream.write = stream_write
         recorder.close("complete")
         master.close()
+
+
+def build_floor(work: Path) -> Path:
+    """benchmarks/c/step_floor.c compiled against fmpy's FMI 2.0 headers."""
+    exe = work / "step_floor"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    subprocess.run([shutil.which("gcc") or "gcc", "-O2", "-I", str(headers), str(FLOOR_SOURCE),
+                    "-o", str(exe), "-ldl", "-lm"], check=True)
+    return exe
+
+
+def time_floor(exe: Path, fmu: "Unzipped", n_steps: int, h: float) -> float:
+    """Seconds of n_steps bare fmi2DoStep calls of one FMU from C (the mean step x n)."""
+    so = Path(fmu.unzipped) / "binaries" / "linux64" / f"{fmu.md.coSimulation.modelIdentifier}.so"
+    args = [str(exe), str(so), fmu.md.guid, (Path(fmu.unzipped) / "resources").as_uri(), str(n_steps), repr(h)]
+    args += [f"{fmu.vr(k)}={v!r}" for k, v in ALONE[fmu.name].items()]
+    out = json.loads(subprocess.run(args, check=True, capture_output=True, text=True).stdout)
+    return out["mean_us"] * 1e-6 * n_steps
 
 
 def time_simulate_fmu(fmu: Unzipped, duration: float, h: float) -> float:
@@ -165,6 +220,8 @@ def main(argv: list[str] | None = None) -> None:
                     help="simulated seconds per run (default 20)")
     ap.add_argument("--repeats", type=int, default=5, help="repetitions of each method (default 5)")
     ap.add_argument("--fmu-dir", type=Path, help="build/reuse the FMUs here (default: a temp dir)")
+    ap.add_argument("--json", type=Path, metavar="PATH",
+                    help="write the medians (us per step) and ratios of this run as JSON")
     ap.add_argument("--no-versions", action="store_true",
                     help="skip the FMI 2 / FMI 3 / Model Exchange comparison")
     args = ap.parse_args(argv)
@@ -184,14 +241,20 @@ def main(argv: list[str] | None = None) -> None:
         assert list(sc.plant.fmus) == list(ALONE), "plant_only.yaml no longer steps Balloon, Phantom"
         balloon, phantom = (Unzipped.of(n, fmus[n], work) for n in ALONE)
         run_file, icp_bare = work / "master.h5", np.empty(n_steps + 1)
+        floor_exe = build_floor(work)
+        writes: list[float] = []
+        nop_us = ckernel.nop_call_us()
 
         methods: dict[str, Callable[[], float]] = {
             "run_scenario (load + HDF5 + summary)": lambda: time_run_scenario(loaded, work / "runs"),
-            "Master.run (stepping loop + traces)": lambda: time_master_loop(loaded, run_file),
+            COMPILED: lambda: time_master_loop(loaded, run_file, loop="compiled", writes=writes),
+            PYTHON: lambda: time_master_loop(loaded, work / "python.h5", loop="python"),
             "simulate_fmu Balloon alone": lambda: time_simulate_fmu(balloon, sc.duration, h),
             "simulate_fmu Phantom alone": lambda: time_simulate_fmu(phantom, sc.duration, h),
             "bare FMU2Slave loop (coupled)": lambda: time_bare_loop(balloon, phantom, sc.duration, h,
                                                                     icp_bare),
+            "C floor Balloon doStep": lambda: time_floor(floor_exe, balloon, n_steps, h),
+            "C floor Phantom doStep": lambda: time_floor(floor_exe, phantom, n_steps, h),
         }
         walls: dict[str, list[float]] = {name: [] for name in methods}
         for _ in range(args.repeats):  # interleaved, so that drift hits every method alike
@@ -200,37 +263,65 @@ def main(argv: list[str] | None = None) -> None:
         fmpy_sum = "fmpy.simulate_fmu (each FMU alone, summed)"
         walls[fmpy_sum] = [a + b for a, b in zip(walls["simulate_fmu Balloon alone"],
                                                  walls["simulate_fmu Phantom alone"])]
+        walls[FLOOR] = [a + b for a, b in zip(walls.pop("C floor Balloon doStep"),
+                                              walls.pop("C floor Phantom doStep"))]
+        walls[STEPPING] = [w - x for w, x in zip(walls[COMPILED], writes)]
 
-        with h5py.File(run_file, "r") as f:
+        with h5py.File(run_file, "r") as f, h5py.File(work / "python.h5", "r") as g:
             icp_master = f["traces/Phantom.icp"][:]
+            identical = sorted(f["traces"]) == sorted(g["traces"]) and all(
+                np.array_equal(f["traces"][n][:], g["traces"][n][:]) for n in f["traces"])
         profiler = cProfile.Profile()
-        time_master_loop(loaded, work / "profiled.h5", profiler)
+        time_master_loop(loaded, work / "profiled.h5", profiler, loop="compiled")
 
     print(f"python {platform.python_version()} ({platform.python_implementation()}), "
           f"fmpy {fmpy.__version__}, numpy {np.__version__}, h5py {h5py.__version__}, "
           f"cpus {os.cpu_count()}, {platform.machine()} {platform.system()} {platform.release()}")
     print(f"scenario {SCENARIO.name}: {sc.duration:g} s simulated = {n_steps} steps of {h:g} s, "
           f"FMUs {' -> '.join(sc.plant.fmus)}; {args.repeats} interleaved repetitions\n")
-    head = f"{'method':<44}{'wall s per sim s':>20}{'us per step':>18}"
+    head = f"{'method':<46}{'wall s per sim s':>20}{'us per step':>18}"
     print(head)
-    print(f"{'':<44}{'median / min':>20}{'median / min':>18}")
+    print(f"{'':<46}{'median / min':>20}{'median / min':>18}")
     print("-" * len(head))
     med = {name: statistics.median(w) for name, w in walls.items()}
     for name, w in walls.items():
         per_s = f"{med[name] / sc.duration:.4f} / {min(w) / sc.duration:.4f}"
         per_step = f"{med[name] / n_steps * 1e6:.2f} / {min(w) / n_steps * 1e6:.2f}"
-        print(f"{name:<44}{per_s:>20}{per_step:>18}")
+        print(f"{name:<46}{per_s:>20}{per_step:>18}")
     print("\nnote: simulate_fmu runs each FMU alone with constant inputs (no coupling, no exchange\n"
           "      between FMUs): a reference for fmpy's own loop cost, not the same co-simulation.")
 
-    bare, loop = med["bare FMU2Slave loop (coupled)"], med["Master.run (stepping loop + traces)"]
-    full = med["run_scenario (load + HDF5 + summary)"]
+    bare, loop, floor = med["bare FMU2Slave loop (coupled)"], med[COMPILED], med[FLOOR]
+    full, python = med["run_scenario (load + HDF5 + summary)"], med[PYTHON]
     print("\nratios of medians:")
-    print(f"  Master.run   / bare loop    {loop / bare:6.2f}x  (target <= 1.5x: "
-          f"{'met' if loop / bare <= 1.5 else 'NOT met'})")
-    print(f"  run_scenario / bare loop    {full / bare:6.2f}x")
-    print(f"  Master.run   / simulate_fmu {loop / med[fmpy_sum]:6.2f}x")
-    print(f"  run_scenario / simulate_fmu {full / med[fmpy_sum]:6.2f}x")
+    print(f"  Master.run compiled / C floor      {loop / floor:6.2f}x  (target <= 2.0x: "
+          f"{'met' if loop / floor <= 2.0 else 'NOT met'})")
+    print(f"  Master.run compiled / bare loop    {loop / bare:6.2f}x  (target <= 0.25x: "
+          f"{'met' if loop / bare <= 0.25 else 'NOT met'})")
+    print(f"  stepping only       / C floor      {med[STEPPING] / floor:6.2f}x  (compiled Master.run "
+          f"less its HDF5 trace appends)")
+    print(f"  Master.run python   / bare loop    {python / bare:6.2f}x")
+    print(f"  Master.run python   / compiled     {python / loop:6.2f}x")
+    print(f"  run_scenario        / bare loop    {full / bare:6.2f}x")
+    print(f"  Master.run compiled / simulate_fmu {loop / med[fmpy_sum]:6.2f}x")
+    print(f"  run_scenario        / simulate_fmu {full / med[fmpy_sum]:6.2f}x")
+    write_us = statistics.median(writes) / n_steps * 1e6
+    print(f"\nHDF5 trace block appends in the compiled Master.run: {write_us:.2f} us per step (median); "
+          f"one ctypes call into the kernel: {nop_us:.2f} us")
+    print(f"two masters' /traces bit-identical: {'yes' if identical else 'NO'}")
+    if args.json:
+        us = {k: v / n_steps * 1e6 for k, v in med.items()}
+        data = {"master_us_per_step": us[COMPILED], "python_master_us_per_step": us[PYTHON],
+                "bare_fmpy_us_per_step": us["bare FMU2Slave loop (coupled)"],
+                "c_floor_us_per_step": us[FLOOR], "stepping_us_per_step": us[STEPPING],
+                "hdf5_trace_writes_us_per_step": write_us,
+                "run_scenario_us_per_step": us["run_scenario (load + HDF5 + summary)"],
+                "simulate_fmu_us_per_step": us[fmpy_sum], "ctypes_call_us": nop_us,
+                "master_over_c_floor": loop / floor, "master_over_bare_fmpy": loop / bare,
+                "traces_bit_identical": identical, "duration_s": sc.duration, "steps": n_steps,
+                "repeats": args.repeats, "cpus": os.cpu_count()}
+        args.json.write_text(json.dumps(data, indent=2) + "\n")
+        print(f"wrote {args.json}")
 
     same = icp_master.shape == icp_bare.shape
     diff = float(np.max(np.abs(icp_master - icp_bare))) if same else float("inf")

@@ -45,7 +45,8 @@ def phantom_ecg(fmu: Path, heart_rate: float, duration: float) -> tuple[np.ndarr
     try:
         res = run_coupled([unit], [], duration, 1.0 / FS, [("P", "ecg")],
                           drive=lambda t, row: {("P", "balloon_volume"): 0.0},
-                          start_values={"P": {"heart_rate": heart_rate, "t_first": T_FIRST}})
+                          start_values={"P": {"heart_rate": heart_rate,
+                                              "first_beat": T_FIRST * heart_rate / 60.0}})
     finally:
         unit.close()
     return res["time"], res["P.ecg"]

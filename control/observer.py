@@ -50,10 +50,9 @@ def detectability(A: np.ndarray, C: np.ndarray, dm: DisturbanceModel) -> float:
 
 def observer_gain(A: np.ndarray, C: np.ndarray, poles) -> np.ndarray:
     """L such that A - L C has the requested poles (pole placement on the dual pair)."""
-    from scipy.signal import place_poles  # here: scipy.signal takes 0.5 s, loads scipy.optimize
+    from .design import place_dual
 
-    res = place_poles(A.T, C.reshape(-1, 1), np.asarray(poles, float))
-    return res.gain_matrix.T.ravel()
+    return place_dual(A, C, poles)
 
 
 class StateObserver:

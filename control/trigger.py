@@ -117,9 +117,9 @@ class QRSDetector:
         self.learn_s = float(learn_s)
         self.order = int(order)
         self.relearn_s = relearn_s
-        from scipy.signal import butter  # here: scipy.signal takes 0.5 s, loads scipy.optimize
+        from .design import butter_bandpass
 
-        b, a = butter(self.order, [lo, hi], btype="bandpass", fs=self.fs)
+        b, a = butter_bandpass(self.order, (lo, hi), self.fs)
         # Plain Python floats: arithmetic on numpy scalars is several times slower.
         self._b = [float(v / a[0]) for v in b]
         self._a = [float(v / a[0]) for v in a]
@@ -170,9 +170,9 @@ class QRSDetector:
         The median of the last `rr_history` RR intervals rejects a missed or an extra
         beat. The RR intervals come from linearly interpolated threshold crossings, so
         they are not quantised to the 1/fs tick. A median lags a changing rate by half
-        its window; with `rr_trend` the median step between successive intervals (a
-        robust slope, as Theil-Sen's) carries it forward to the next beat: median +
-        slope * (n + 1)/2. At a constant rate the slope is the jitter's, about zero.
+        its window; with `rr_trend`, when the last four intervals are in order (a rate
+        that rises or falls), a Theil-Sen line through the intervals (the median of the
+        pairwise slopes, robust to a missed or extra beat) is extrapolated to the next.
         """
         return self._rr_est
 
@@ -281,10 +281,15 @@ class QRSDetector:
         if self._last_trigger_t is not None:
             self._rr.append(t_cross - self._last_trigger_t)
             self._rr_est = median(self._rr)
-            if self._rr_trend and len(self._rr) >= 3:
-                rr = list(self._rr)
-                slope = median([b - a for a, b in zip(rr, rr[1:])])
-                self._rr_est += slope * (len(rr) + 1) / 2.0
+            rr = list(self._rr)
+            steps = [b - a for a, b in zip(rr[-4:], rr[-3:])]
+            if self._rr_trend and len(steps) == 3 and (min(steps) > 0 or max(steps) < 0):
+                # A trend (the last four intervals in order): a Theil-Sen line (the median
+                # of all pairwise slopes, through the median residual), extrapolated to
+                # the next interval. Jitter alone rarely orders four intervals.
+                m = len(rr)
+                slope = median([(rr[j] - rr[i]) / (j - i) for i in range(m) for j in range(i + 1, m)])
+                self._rr_est = median([v - slope * i for i, v in enumerate(rr)]) + slope * m
         self._last_trigger_t = t_cross
         self._last_beat_n = self._last_found_n = n
         self._in_qrs = True

@@ -55,6 +55,8 @@ class MessageLog:
     _callbacks: fmi2CallbackFunctions | None = None
     _counter = 0
     seq = 0  # sequence number of the last message logged by any instance
+    # `seq` where compiled code can read it while it calls the FMUs (cosim.ckernel)
+    seq_cell = ctypes.c_int64(0)
     _unrouted: list[tuple[int, str]] = []
 
     def __init__(self, name: str, keep: int = 50):
@@ -83,6 +85,7 @@ class MessageLog:
     def _store(cls, target: "MessageLog | None", status: int, message) -> None:
         label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
         cls.seq += 1
+        MessageLog.seq_cell.value = cls.seq
         text = message.decode(errors="replace") if isinstance(message, bytes) else str(message)
         entry = (cls.seq, f"[{label}] {text}")
         box, keep = (target.messages, target.keep) if target is not None else (cls._unrouted, 50)

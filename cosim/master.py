@@ -9,6 +9,12 @@ does it; a plain FMI 2.0 Real FMU keeps the bare ctypes port. Units converted fo
 controller (its `measurement_units`) and for the recorded role channels (ICP in mmHg,
 ...) are converted here, only where a conversion exists.
 
+The steps between two Python events (controller tick, stop-flag poll, progress, a full
+trace block) run in compiled code by default (cosim.ckernel: same calls, same float
+operations, bit-identical traces); this loop stays the reference and the path for what
+the kernel does not cover. `Master(loop=...)` or ICPWB_MASTER (auto | compiled | python)
+chooses; the run file's `master_loop` (and `master_loop_reason`) says what ran.
+
 What the run file and the summary should list: `Master.unit_conversions` (one dict per
 conversion: where, from, to, units, factor, offset, formula) and
 `Master.interface_warnings` (units matched by name only, outputs that cannot be
@@ -17,6 +23,7 @@ recorded, ...), besides `undriven` and `unchecked_units`.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -35,6 +42,7 @@ from .scenario import Loaded, split_channel
 # heartbeat[1] while nothing of the plant or the controller is running
 HB_TIME, HB_WHAT, HB_STEPS, HB_PHASE = range(4)
 HB_CONTROLLER, HB_OTHER = -1.0, -2.0
+LOOPS = ("auto", "compiled", "python")  # Master(loop=...), ICPWB_MASTER
 
 
 class Interrupted(RuntimeError):
@@ -58,7 +66,16 @@ class Master:
     """Load and check the plant of a scenario; `run` it with an optional controller."""
 
     def __init__(self, loaded: Loaded, controller: Controller | None = None,
-                 paths: dict[str, Path] | None = None):
+                 paths: dict[str, Path] | None = None, loop: str | None = None):
+        """`loop`: auto (the compiled stepping loop when it covers the plant, else Python),
+        compiled (or fail), python; default: $ICPWB_MASTER, else auto."""
+        self.loop_mode = (loop or loaded.scenario.plant.master or os.environ.get("ICPWB_MASTER")
+                          or "auto")
+        if self.loop_mode not in LOOPS:
+            raise FMUError(f"master loop '{self.loop_mode}': expected one of {', '.join(LOOPS)} "
+                           f"(argument loop= or ICPWB_MASTER)")
+        self.loop_used: str | None = None
+        self.loop_reason: str | None = None
         self.loaded = loaded
         self.sc = sc = loaded.scenario
         self.controller = as_controller(controller, "the controller") if controller is not None else None
@@ -245,6 +262,8 @@ class Master:
         for idx, samples in signals:
             self.bus[idx] = samples[0]
         self._initialise(hb)
+        compiled = self._compiled_loop(recorder, hb, signals, traces, every, h)
+        self.loop_used = "compiled" if compiled is not None else "python"
         recorder.start()
         bus, wiring = self.bus, self.wiring
         take = bus.take  # the bound method skips numpy's wrapper layer (~0.6 us a call)
@@ -265,92 +284,154 @@ class Master:
         stop = stop or StopFlag()
         poll = max(1, int(round(0.05 / h)))  # look at the stop flag every 50 ms simulated
         hb[HB_PHASE] = 1.0
+
+        def tick(t: float) -> None:
+            """One controller tick at time t: measure, step the controller, command."""
+            nonlocal saturated
+            take(meas_index, out=y)
+            if converted:
+                np.multiply(y, m_scale, out=y)
+                np.add(y, m_shift, out=y)
+            if has_noise:
+                rng.standard_normal(out=noise)
+                np.add(y, noise * self.noise_std, out=y)
+            hb[HB_WHAT] = HB_CONTROLLER
+            t0 = perf()
+            try:
+                returned = ctrl.step(t, y, u_cmd, log)
+            except Exception as exc:
+                raise ControllerError(f"controller raised at t={t:.6g} s: "
+                                      f"{type(exc).__name__}: {exc}") from exc
+            dt_us = (perf() - t0) / 1e3
+            if returned is not None:
+                raise ControllerError(f"controller step returned {type(returned).__name__} "
+                                      f"at t={t:.6g} s: it must write its commands "
+                                      f"into u and return None")
+            crow = ctl_stream.row()
+            crow[0] = t
+            crow[1:1 + n_m] = y
+            crow[1 + n_m + n_a:1 + n_m + 2 * n_a] = u_cmd
+            if not np.all(np.isfinite(u_cmd)):
+                raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
+            clipped = np.clip(u_cmd, self.act_lo, self.act_hi)
+            saturated += int(np.count_nonzero(clipped != u_cmd))
+            bus[self.act_index] = clipped
+            crow[1 + n_m:1 + n_m + n_a] = clipped
+            crow[1 + n_m + 2 * n_a:1 + n_m + 2 * n_a + n_l] = log
+            crow[-1] = dt_us
+            if ctl_stream.commit():
+                hb[HB_WHAT] = HB_OTHER
+                ctl_stream.write()
+                recorder.file.flush()
+
         k = -1
         try:
-            for k in range(n_steps):
-                t = k * h
-                hb[HB_TIME] = t
-                if k % poll == 0:
-                    if stop.reason is not None:
-                        raise Interrupted(stop.reason)
-                    bad = self.non_finite()
-                    if bad is not None:
-                        raise FMUStepError(f"{bad} by t={t:.6g} s")
-                if ctl_stream is not None and k % ticks == 0:
-                    if ctrl.finished:  # a controller may end the run (learning is done)
-                        break
-                    take(meas_index, out=y)
-                    if converted:
-                        np.multiply(y, m_scale, out=y)
-                        np.add(y, m_shift, out=y)
-                    if has_noise:
-                        rng.standard_normal(out=noise)
-                        y += noise * self.noise_std
-                    hb[HB_WHAT] = HB_CONTROLLER
-                    t0 = perf()
-                    try:
-                        returned = ctrl.step(t, y, u_cmd, log)
-                    except Exception as exc:
-                        raise ControllerError(f"controller raised at t={t:.6g} s: "
-                                              f"{type(exc).__name__}: {exc}") from exc
-                    dt_us = (perf() - t0) / 1e3
-                    if returned is not None:
-                        raise ControllerError(f"controller step returned {type(returned).__name__} "
-                                              f"at t={t:.6g} s: it must write its commands "
-                                              f"into u and return None")
-                    crow = ctl_stream.row()
-                    crow[0] = t
-                    crow[1:1 + n_m] = y
-                    crow[1 + n_m + n_a:1 + n_m + 2 * n_a] = u_cmd
-                    if not np.all(np.isfinite(u_cmd)):
-                        raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
-                    clipped = np.clip(u_cmd, self.act_lo, self.act_hi)
-                    saturated += int(np.count_nonzero(clipped != u_cmd))
-                    bus[self.act_index] = clipped
-                    crow[1 + n_m:1 + n_m + n_a] = clipped
-                    crow[1 + n_m + 2 * n_a:1 + n_m + 2 * n_a + n_l] = log
-                    crow[-1] = dt_us
-                    if ctl_stream.commit():
-                        hb[HB_WHAT] = HB_OTHER
-                        ctl_stream.write()
-                        recorder.file.flush()
-                for idx, samples in signals:  # input signals, sampled before the run
-                    bus[idx] = samples[k]
-                for i, w in enumerate(wiring):
-                    hb[HB_WHAT] = i
-                    take(w.in_index, out=w.in_port.values)
-                    w.in_port.set()
-                    w.unit.do_step(t, h)
-                    w.out_port.get()
-                hb[HB_WHAT] = HB_OTHER
-                if (k + 1) % every == 0:
-                    row = traces.row()
-                    row[0] = (k + 1) * h
-                    take(rec_index, out=row[1:])
-                    if rec_converted:
-                        vals = row[1:]
-                        vals[rec_cols] = vals[rec_cols] * rec_scale + rec_shift
-                    if traces.commit():
+            if compiled is not None:
+                # The same loop, with the steps between two Python events (stop-flag
+                # poll, controller tick, progress, a full trace block) in one C call.
+                k = 0
+                while k < n_steps:
+                    t = k * h
+                    hb[HB_TIME] = t
+                    if k % poll == 0:
+                        if stop.reason is not None:
+                            raise Interrupted(stop.reason)
+                        bad = self.non_finite()
+                        if bad is not None:
+                            raise FMUStepError(f"{bad} by t={t:.6g} s")
+                    if ctl_stream is not None and k % ticks == 0:
+                        if ctrl.finished:
+                            break
+                        tick(t)
+                    end = min(n_steps, (k // poll + 1) * poll)
+                    if ctl_stream is not None:
+                        end = min(end, (k // ticks + 1) * ticks)
+                    if progress is not None:
+                        end = min(end, (k // progress_every + 1) * progress_every)
+                    k, full = compiled.run(k, end)
+                    if full:
                         traces.write()
                         recorder.file.flush()
-                hb[HB_STEPS] = k + 1
-                if progress is not None and (k + 1) % progress_every == 0:
-                    progress((k + 1) * h)
+                    if progress is not None and k % progress_every == 0:
+                        progress(k * h)
+            else:
+                for k in range(n_steps):
+                    t = k * h
+                    hb[HB_TIME] = t
+                    if k % poll == 0:
+                        if stop.reason is not None:
+                            raise Interrupted(stop.reason)
+                        bad = self.non_finite()
+                        if bad is not None:
+                            raise FMUStepError(f"{bad} by t={t:.6g} s")
+                    if ctl_stream is not None and k % ticks == 0:
+                        if ctrl.finished:  # a controller may end the run (learning is done)
+                            break
+                        tick(t)
+                    for idx, samples in signals:  # input signals, sampled before the run
+                        bus[idx] = samples[k]
+                    for i, w in enumerate(wiring):
+                        hb[HB_WHAT] = i
+                        take(w.in_index, out=w.in_port.values)
+                        w.in_port.set()
+                        w.unit.do_step(t, h)
+                        w.out_port.get()
+                    hb[HB_WHAT] = HB_OTHER
+                    if (k + 1) % every == 0:
+                        row = traces.row()
+                        row[0] = (k + 1) * h
+                        take(rec_index, out=row[1:])
+                        if rec_converted:
+                            vals = row[1:]
+                            vals[rec_cols] = vals[rec_cols] * rec_scale + rec_shift
+                        if traces.commit():
+                            traces.write()
+                            recorder.file.flush()
+                    hb[HB_STEPS] = k + 1
+                    if progress is not None and (k + 1) % progress_every == 0:
+                        progress((k + 1) * h)
         except FMUStepError as exc:
+            if compiled is not None:
+                k = compiled.k_done
             raise self._blame(exc, int(hb[HB_WHAT]), k * h) from None
         hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 2.0
         bad = self.non_finite()
         if bad is not None:
             raise FMUStepError(f"{bad} at the end of the run")
-        return {"commands_clamped": saturated}
+        out = {"commands_clamped": saturated, "master_loop": self.loop_used}
+        if self.loop_reason:
+            out["master_loop_reason"] = self.loop_reason
+        return out
+
+    def _compiled_loop(self, recorder: Recorder, hb, signals, traces, every: int, h: float):
+        """The compiled stepping loop for this run, or None (the Python loop; why is in
+        `loop_reason`). The choice is recorded in the run file's `master_loop`."""
+        from . import ckernel
+
+        self.loop_reason = None
+        loop = None
+        if self.loop_mode == "python":
+            self.loop_reason = "python loop requested"
+        else:
+            try:
+                loop = ckernel.CompiledLoop(self, hb, signals, traces, every, h)
+            except ckernel.Unsupported as exc:
+                if self.loop_mode == "compiled":
+                    raise FMUError(f"the compiled master loop cannot run this plant: {exc}") from None
+                self.loop_reason = str(exc)
+        attrs = recorder.file.attrs  # root attributes: still writable before start()
+        attrs["master_loop"] = "compiled" if loop is not None else "python"
+        if self.loop_reason:
+            attrs["master_loop_reason"] = self.loop_reason
+        return loop
 
     def _signals(self, n_steps: int, h: float) -> list[tuple[int, np.ndarray]]:
         """(bus index, value at each communication point) of every input signal."""
-        from .signals import Signal
+        from .signals import sample_inputs
 
         t = np.arange(n_steps + 1) * h
-        return [(self.index[ch], spec.sample(t, self.sc.seed, ch, self.loaded.base_dir))
-                for ch, spec in self.sc.plant.inputs.items() if isinstance(spec, Signal)]
+        samples = sample_inputs(self.sc.plant.inputs, t, self.sc.seed, self.loaded.base_dir)
+        return [(self.index[ch], values) for ch, values in samples.items()]
 
     def _initialise(self, hb) -> None:
         for i, u in enumerate(self.units):

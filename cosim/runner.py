@@ -246,6 +246,10 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
         summary["real_time_factor"] = summary["sim_time_s"] / wall if wall > 0 else None
     summary["constraint_violations"] = summary.get("constraint_violations", {}) | {
         "commands_clamped": counters.get("commands_clamped", 0)}
+    if "master_loop" in counters:  # which stepping loop ran, and why not the compiled one
+        summary["master_loop"] = counters["master_loop"]
+        if counters.get("master_loop_reason"):
+            summary["master_loop_reason"] = counters["master_loop_reason"]
     if controller is not None:
         summary |= _controller_blocks(controller, summary)
         slow = _slow_tick(summary.get("controller_timing_us") or {}, sc.controller.period)

@@ -166,6 +166,8 @@ class PlantSpec(Strict):
     record: list[str] | None = None
     watchdog_s: Number = Field(60.0, gt=0.0, description="wall seconds an FMU call or "
                                "controller tick may take before the run is ended")
+    master: Literal["auto", "compiled", "python"] | None = Field(
+        None, description="stepping loop (cosim.ckernel); default: $ICPWB_MASTER, else auto")
 
     @field_validator("fmus")
     @classmethod

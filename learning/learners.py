@@ -171,8 +171,10 @@ class ContextualUCB(_Told):
     """CGP-UCB over theta in `bounds` and the heart rate in `context_bounds` [BPM]."""
 
     def __init__(self, bounds: Bounds, context_bounds: tuple[float, float] = (40.0, 160.0),
-                 beta: float = 2.0, n_random: int = 5, seed: int = 0, n_candidates: int = 2000):
+                 beta: float = 2.0, n_random: int = 5, seed: int = 0, n_candidates: int = 2000,
+                 recommend_beta: float = 1.0):
         super().__init__()
+        self.recommend_beta = recommend_beta
         self.box, self.hr_box = Box(bounds), Box([context_bounds])
         self.beta, self.n_random, self.n_candidates = beta, n_random, n_candidates
         self.rng = np.random.default_rng(seed)
@@ -201,10 +203,14 @@ class ContextualUCB(_Told):
         return self._argmax(self.last_bpm, self.beta)
 
     def recommend(self, context: Mapping[str, float]) -> list[float]:
-        """The maximiser of the posterior mean at the context's heart rate."""
+        """The exploit point at the context's heart rate: the maximiser of the lower bound
+        mu - recommend_beta*sigma (0: of the mean). Where the GP is unsure, at a rate it
+        was not told, the mean's maximiser is a guess; the lower bound's is a point it
+        has reason to believe in (on contextual_hr.yaml, seed 1, the mean's gave 1.85x
+        at 60 BPM, the lower bound's 1.99x)."""
         if not self.gp.fitted:
             raise RuntimeError("recommend() needs at least one tell")
-        return self._argmax(heart_rate_bpm(context), 0.0)
+        return self._argmax(heart_rate_bpm(context), -self.recommend_beta)
 
     def tell(self, theta: list[float], context: Mapping[str, float] | None, J: float,
              info: Mapping[str, float] | None = None) -> None:
@@ -398,6 +404,7 @@ class ContextualLearningOptions(LearningOptions):
     schedule: list[Stage] | None = Field(
         None, min_length=1, description="stages at set heart rates (learning.schedule)")
     rate_slew_bpm_per_s: Finite = Field(3.0, gt=0.0, description="how fast the schedule moves the rate")
+    recommend_beta: Finite = Field(1.0, ge=0.0, description="evaluation: maximise mu - this * sigma")
 
     @model_validator(mode="after")
     def _rate_range(self):
@@ -405,7 +412,7 @@ class ContextualLearningOptions(LearningOptions):
         if not 0 < lo < hi:
             raise ValueError(f"heart_rate_bpm: need 0 < {lo} < {hi}")
         if self.schedule:
-            total = sum(st.iterations for st in self.schedule)
+            total = sum(st.learns for st in self.schedule)
             if self.schedule[0].iterations < 1:
                 raise ValueError("schedule: the first stage must learn (iterations >= 1)")
             if total != self.iterations:
@@ -444,7 +451,8 @@ class ContextualUCBPlugin(EpisodicLearnerPlugin):
     def make_learner(self, options: ContextualLearningOptions, seed: int) -> Learner:
         return ContextualUCB([tuple(options.delay_s), tuple(options.magnitude_mm)],
                              context_bounds=tuple(options.heart_rate_bpm), beta=options.beta,
-                             n_random=options.random_points, seed=seed)
+                             n_random=options.random_points, seed=seed,
+                             recommend_beta=options.recommend_beta)
 
 
 class SafeLearningOptions(LearningOptions):

@@ -19,9 +19,9 @@ controller drives it, as an experimenter sets a phantom's rate. Each stage of
 Between stages and passes the rate moves to the next one at `rate_slew_bpm_per_s`: a
 rate that jumps by 30 BPM within a beat leaves the RR estimate (a median over beats)
 and the memory a beat behind, and the preview then starts a pulse that does not come.
-A pass settles only once the rate is there. A stage with `iterations: 0` is evaluated
-without learning (an unseen rate). Every
-scored beat goes to /learning/evaluation (`EvaluationRow`); the summary's
+A pass settles only once the rate is there. A stage with `iterations: 0` is an
+evaluated (unseen) rate: scored without learning, or after at most 5 `extra_iterations`
+there. Every scored beat goes to /learning/evaluation (`EvaluationRow`); the summary's
 `learning.evaluation` has an entry per stage, computed from those rows by
 `evaluation_entries` (which `icpwb report` uses on the file too).
 """
@@ -51,6 +51,8 @@ class Stage(Strict):
     heart_rate_bpm: Finite | tuple[Finite, Finite] = Field(
         description="a constant rate, or [from, to] for a ramp over ramp_s")
     iterations: Count = Field(0, ge=0, description="learning iterations at this rate (0: evaluate only)")
+    extra_iterations: Count = Field(0, ge=0, le=5, description="an evaluated (not trained) "
+                                    "rate's few iterations before it is scored")
     ramp_s: Finite = Field(20.0, gt=0.0)
 
     @model_validator(mode="after")
@@ -58,7 +60,14 @@ class Stage(Strict):
         for r in self.rates:
             if not 20.0 <= r <= 250.0:
                 raise ValueError(f"heart_rate_bpm: {r} is outside 20..250 BPM")
+        if self.extra_iterations and (self.iterations or self.is_ramp):
+            raise ValueError("extra_iterations: only for an evaluated constant rate (iterations: 0)")
         return self
+
+    @property
+    def learns(self) -> int:
+        """Iterations run at this stage, training or extra."""
+        return self.iterations + self.extra_iterations
 
     @property
     def rates(self) -> tuple[float, float]:
@@ -108,7 +117,8 @@ def evaluation_entries(rows: EvaluationRow, stages: Sequence[dict]) -> list[dict
         amp, rise = score(ctx)
         delays, mags = np.asarray(rows.delay_s)[ctx], np.asarray(rows.magnitude_mm)[ctx]
         entry = {"label": st["label"], "heart_rate_bpm": [float(hr.min()), float(hr.max())],
-                 "trained": st["iterations"] > 0, "amplification": amp,
+                 "trained": st["iterations"] > 0,
+                 "extra_iterations": st.get("extra_iterations", 0), "amplification": amp,
                  "max_mean_increase_pct": rise, "beats": int(ctx.sum()),
                  "delay_s": [float(delays.min()), float(delays.max())],
                  "magnitude_mm": [float(mags.min()), float(mags.max())]}
@@ -164,7 +174,7 @@ class ScheduledLearningController(LearningController):
 
     def _stage_facts(self) -> list[dict]:
         return [{"label": s.label, "heart_rate_bpm": list(s.rates), "iterations": s.iterations,
-                 "ramp_s": s.ramp_s} for s in self.stages]
+                 "extra_iterations": s.extra_iterations, "ramp_s": s.ramp_s} for s in self.stages]
 
     def step(self, t: float, y: np.ndarray, u: np.ndarray, log: np.ndarray) -> None:
         super().step(t, y, u, log)
@@ -243,7 +253,7 @@ class ScheduledLearningController(LearningController):
             self.base_amp = float(np.mean(self.baseline_amps))
             self.baseline_means, self.baseline_amps = [], []
             self.say(f"  baseline: mean {self.base_mean:.3f} mmHg, peak-to-peak {self.base_amp:.3f} mmHg")
-            if st.iterations:
+            if st.learns:
                 self.phase, self.pass_ = "learning", None
                 self.stage_start_it = len(self.iterations)
                 self._next_theta(period)
@@ -302,10 +312,10 @@ class ScheduledLearningController(LearningController):
             self._pass_beat(period, mean, amp)
 
     def _learning_target(self) -> int:
-        return self.stage_start_it + self.stages[self.si].iterations
+        return self.stage_start_it + self.stages[self.si].learns
 
     def _learning_done(self, period: Period, best: Iteration) -> None:
-        if self.theta_first is None:
+        if self.theta_first is None and self.stages[self.si].iterations:
             self.theta_first = self._best_of(self.iterations[self.stage_start_it:])
         self._start_contextual(period)
 

@@ -56,10 +56,10 @@ reference:
 output: {dir: ../runs}
 learning:
   learner: cgp_ucb          # GP over (delay, magnitude, heart rate); UCB maximised at the current rate
-  iterations: 36            # in all: the sum over the schedule
+  iterations: 41            # in all: the sum over the schedule
   random_points: 5
   beta: 2.0
-  cost_lambda: 1.0
+  cost_lambda: 0.5         # see the README: at 120 BPM, lambda = 1 puts J's optimum near 1.88x
   energy: mean_shift
   delay_s: [0.0, 0.2]
   magnitude_mm: [0.2, 1.25]
@@ -72,5 +72,5 @@ learning:
   schedule:
     - {label: train 60 BPM, heart_rate_bpm: 60, iterations: 20}
     - {label: train 120 BPM, heart_rate_bpm: 120, iterations: 16}
-    - {label: unseen 90 BPM, heart_rate_bpm: 90}
+    - {label: unseen 90 BPM, heart_rate_bpm: 90, extra_iterations: 5}
     - {label: ramp 75-105 BPM, heart_rate_bpm: [75, 105], ramp_s: 20}

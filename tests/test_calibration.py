@@ -9,7 +9,7 @@ from cosim.cli import start_value
 
 
 def stats(fmu_dir, hr, phantom, shape=None, duration=10.0):
-    t_first = start_value(fmu_dir / f"{phantom}.fmu", "t_first")
+    t_first = start_value(fmu_dir / f"{phantom}.fmu", "first_beat") * 60.0 / hr  # first R peak [s]
     pos = triggered(shape, t_first, hr) if shape else None
     res = parked_plant(fmu_dir, hr, duration=duration, phantom=phantom, balloon_position=pos)
     return beat_stats(res["time"], res["Phantom.icp"], hr, t_first, skip_s=4.0), res

@@ -42,6 +42,7 @@ def test_every_evaluation_entry_doubles_the_amplitude_without_raising_the_mean(r
     lo, hi = unseen[1]["heart_rate_bpm"]
     assert hi - lo >= 20  # a ramp of at least 20 BPM, measured from the beats
     assert run["learning"]["iterations"] <= 45
+    assert [e["extra_iterations"] for e in entries] == [0, 0, 5, 0]  # at most 5 where unseen
     assert all(v == 0 for v in run["constraint_violations"].values()), run["constraint_violations"]
 
 
@@ -68,6 +69,10 @@ def test_the_entries_and_the_figure_come_back_from_the_file(run, tmp_path):
     ({"schedule": [STAGES[0], dict(STAGES[1], heart_rate_bpm=200)]}, "outside heart_rate_bpm"),
     ({"schedule": [STAGES[0], dict(STAGES[1], label="a")]}, "labels must be unique"),
     ({"schedule": [STAGES[0], dict(STAGES[1], heart_rate_bpm=[70, 300])]}, "outside 20..250 BPM"),
+    ({"schedule": [STAGES[0], dict(STAGES[1], extra_iterations=2)], "iterations": 5},
+     "only for an evaluated constant rate"),
+    ({"schedule": [STAGES[0], dict(STAGES[1], heart_rate_bpm=80, extra_iterations=6)], "iterations": 9},
+     "less than or equal to 5"),
 ])
 def test_bad_schedules_are_refused(change, message):
     data = {"iterations": 3, "random_points": 2, "schedule": STAGES} | change

@@ -66,15 +66,12 @@ CASES = {
     "Balloon": ({"position": sweep(1.3, 0.6, 1.0), "icp": sweep(15.0, 0.5, 1.3)},
                 ["volume", "pressure", "load_force"], {}),
     "Phantom": ({"balloon_volume": sweep(0.3, 0.3, 1.5), "heart_rate": sweep(75.0, 20.0, 0.4)},
-                ["icp", "ecg", "csf_volume"], {"t_first": 0.0}),
+                ["icp", "ecg", "csf_volume"], {}),
     "PhantomStiff": ({"balloon_volume": sweep(0.3, 0.3, 1.5), "heart_rate": sweep(75.0, 20.0, 0.4)},
-                     ["icp", "ecg"], {"t_first": 0.0}),
-    "Plant": ({"current": sweep(0.7, 0.4, 1.0)}, ["position", "icp", "balloon_volume"],
-              {"phantom.t_first": 0.0}),
+                     ["icp", "ecg"], {}),
+    "Plant": ({"current": sweep(0.7, 0.4, 1.0)}, ["position", "icp", "balloon_volume"], {}),
 }
-# t_first = 0: the phase equation switches at the first R peak (a kink that RK4 resolves
-# only to first order when the switch falls inside a sub-step); the convergence test is
-# about the smooth dynamics. The phantoms' heart rate sweeps 55-95 BPM within a beat.
+# The phantoms' heart rate sweeps 55-95 BPM, within a beat too.
 
 
 # Relative tolerance (of each signal's range) per RK4 sub-step. The 1 ms default is limited

@@ -131,12 +131,17 @@ def test_the_watchdog_ends_an_fmu_that_never_returns(faulty_fmu, tmp_path, start
         kill_all(pids_in(pidfile))
 
 
-def test_the_watchdog_times_calls_not_runs(faulty_fmu, tmp_path):
-    """A run far longer than the watchdog completes: only a call that does not return counts."""
+def test_the_watchdog_times_calls_not_runs(faulty_fmu, tmp_path, monkeypatch):
+    """A run far longer than the watchdog completes: only a call that does not return
+    counts. (The Python loop: the compiled one steps this tiny plant at 0.5 us a step,
+    too fast for a run to outlast the watchdog; tests/test_ckernel.py has its own
+    watchdog test.)"""
+    monkeypatch.setenv("ICPWB_MASTER", "python")
     t0 = time.monotonic()
     summary = run_supervised(load("long", faulty_fmu, tmp_path, duration=300.0), tmp_path,
                              watchdog_s=0.5)
     assert summary["status"] == "complete" and time.monotonic() - t0 > 1.0
+    assert summary["master_loop"] == "python"
     assert traces(tmp_path / "long")["time"].size == 300001
 
 

@@ -34,7 +34,7 @@ T_FIRST = 0.3
 def _phantom_ecg(fmu: str, heart_rate: float, stop: float, fs: float,
                  t_first: float = T_FIRST) -> tuple[np.ndarray, np.ndarray]:
     res = run_fmu(Path(fmu), {"balloon_volume": lambda t: 0.0}, ["ecg"], stop, 1.0 / fs,
-                  {"heart_rate": heart_rate, "t_first": t_first})
+                  {"heart_rate": heart_rate, "first_beat": t_first * heart_rate / 60.0})
     return res["time"], res["ecg"]
 
 

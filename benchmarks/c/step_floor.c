@@ -5,8 +5,8 @@
  * dlopens the FMU's shared library, instantiates it with calloc/free and a no-op logger,
  * sets the given Real inputs once, initialises at t=0, then times STEPS consecutive
  * fmi2DoStep calls one by one with clock_gettime(CLOCK_MONOTONIC). Prints one JSON line:
- * {"mean_us": .., "median_us": .., "p99_us": .., "timer_us": ..} (percentiles by nearest
- * rank; timer_us is the mean cost of an empty timed interval).
+ * {"mean_us": .., "median_us": .., "p99_us": .., "p999_us": .., "max_us": .., "timer_us": ..}
+ * (percentiles by nearest rank; timer_us is the mean cost of an empty timed interval).
  * Build: gcc -O2 -I<fmpy>/c-code step_floor.c -o step_floor -ldl
  */
 #include <dlfcn.h>
@@ -88,8 +88,10 @@ int main(int argc, char **argv) {
     double timer_us = (double)(now_ns() - t0) / (double)n / 1e3;
 
     qsort(dt, n, sizeof *dt, cmp_ll);
-    printf("{\"mean_us\": %.6f, \"median_us\": %.6f, \"p99_us\": %.6f, \"timer_us\": %.6f}\n",
-           sum / (double)n / 1e3, rank_us(dt, n, 0.5), rank_us(dt, n, 0.99), timer_us);
+    printf("{\"mean_us\": %.6f, \"median_us\": %.6f, \"p99_us\": %.6f, \"p999_us\": %.6f, "
+           "\"max_us\": %.6f, \"timer_us\": %.6f}\n",
+           sum / (double)n / 1e3, rank_us(dt, n, 0.5), rank_us(dt, n, 0.99), rank_us(dt, n, 0.999),
+           (double)dt[n - 1] / 1e3, timer_us);
     fmi2Terminate(c);
     fmi2FreeInstance(c);
     free(dt);

@@ -1,7 +1,8 @@
 partial model Cardiac "Cardiac drive shared by the brain phantoms: synthetic ECG and pulsatile arterial blood volume"
-  // The heart rate is an input that may change at any time: the beat phase is a state,
-  // der(beat) = heart_rate/60, 0 at the first R peak (t_first) and an integer at every
-  // later R peak. Before t_first the phase runs back from t_first at the present rate.
+  // The heart rate is an input that may change at any time: the beat count is a state,
+  // der(beat) = heart_rate/60 from 0 at t = 0, and the R peaks are where beat - first_beat
+  // is a whole number (at a constant rate: t = (first_beat + k)*60/heart_rate). A pure
+  // integral, so a rate change within a beat moves the next R peak smoothly.
   // Every wave (ECG P, Q, R, S, T and the arterial volume waves P1, P2, P3) is a von Mises
   // bump on the phase x = 2*pi*beat,
   //   bump(c, w) = exp((cos(x - omega*c) - 1)/(omega*w)^2),   omega = 2*pi*heart_rate/60,
@@ -26,7 +27,7 @@ partial model Cardiac "Cardiac drive shared by the brain phantoms: synthetic ECG
   // variability of the rate is given by the heart_rate input (e.g. a random_walk signal).
   constant Real pi = 3.141592653589793;
   input Real heart_rate(unit="1/min", start=60.0) "Heart rate (may change at any time)";
-  parameter Real t_first(unit="s") = 0.3 "Time of the first R peak";
+  parameter Real first_beat(unit="1") = 0.3 "Beats before the first R peak (0.3 s at 60 BPM)";
   parameter Real V_pulse(unit="ml") = 1.0 "Scale of the pulsatile arterial blood volume";
   parameter Real c1(unit="s") = 0.14 "Delay of the percussion wave P1 after the R peak (at RR = 1 s)";
   parameter Real w1(unit="s") = 0.035 "Width of P1 (at RR = 1 s)";
@@ -47,7 +48,7 @@ partial model Cardiac "Cardiac drive shared by the brain phantoms: synthetic ECG
   parameter Real resp_rate(unit="1/min") = 12.0 "Respiratory rate";
   parameter Real ecg_gain(unit="mV") = 1.0 "R-wave amplitude of the synthetic ECG";
   output Real ecg(unit="mV") "Synthetic ECG; its QRS complexes mark the beats";
-  Real beat(unit="1", start=0.0) "Beats since the first R peak (0 until t_first)";
+  Real beat(unit="1", start=0.0) "Beats since t = 0";
   Real arterial_volume(unit="ml") "Pulsatile arterial blood volume (zero mean over a beat)";
   Real omega(unit="rad/s") "Angular beat frequency";
   Real phase(unit="rad") "Beat phase, 0 at each R peak (not wrapped)";
@@ -59,8 +60,8 @@ equation
   omega = 2.0 * pi * max(heart_rate, 1.0) / 60.0;
   rr = 60.0 / max(heart_rate, 1.0);
   sq = sqrt(rr);
-  der(beat) = if time < t_first then 0.0 else heart_rate / 60.0;
-  phase = if time < t_first then omega * (time - t_first) else 2.0 * pi * beat;
+  der(beat) = heart_rate / 60.0;
+  phase = 2.0 * pi * (beat - first_beat);
   ecg = ecg_gain * (0.12 * exp((cos(phase + omega * 0.16) - 1.0) / (omega * 0.025) ^ 2)
         - 0.12 * exp((cos(phase + omega * 0.03) - 1.0) / (omega * 0.010) ^ 2)
         + 1.00 * exp((cos(phase) - 1.0) / (omega * 0.012) ^ 2)

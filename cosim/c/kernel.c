@@ -1,0 +1,302 @@
+/* kernel.c: the co-simulation steps between two controller ticks, in C.
+ *
+ * cosim/ckernel.py fills a `state` (below; ctypes mirrors the layout) with the FMUs'
+ * raw FMI entry points, the bus and the trace block, and calls run_steps(s, k0, k1). It
+ * does exactly what the Python loop of cosim/master.py does for steps k0..k1-1, in the
+ * same order and with the same float operations (built with -ffp-contract=off: x*a+b is
+ * two roundings, as in numpy), so both give bit-identical traces:
+ *
+ *   heartbeat time; input signals into the bus; per FMU: heartbeat what, gather the
+ *   inputs from bus indices, scale/shift, rounding, range checks, set*, doStep, get*
+ *   into the bus; heartbeat what = other; a trace row every `every` steps (recorded
+ *   channels, converted columns); heartbeat steps.
+ *
+ * It stops early, after the step that fills the trace block (Python writes it) or at a
+ * failure: the return code says which, `err_*` say where (FMU, call, FMI status, the
+ * log sequence number before the call), so that Python raises the same message as its
+ * own path. The heartbeat is written through a volatile pointer: a supervisor in another
+ * process watches it (cosim/supervisor.py).
+ */
+#include <math.h>
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+enum { K_OK = 0, K_BLOCK_FULL = 1, K_SET = -1, K_STEP = -2, K_GET = -3, K_RANGE = -4,
+       K_TERMINATE = -5, K_ME = -6 };
+enum { FMI2_CS = 0, FMI3_CS = 1, ME_FIXED = 2 };
+enum { T_F8, T_F4, T_I1, T_U1, T_I2, T_U2, T_I4, T_U4, T_I8, T_U8, T_BOOL };
+enum { R_NEAREST, R_FLOOR, R_CEIL, R_TRUNC };
+enum { HB_TIME, HB_WHAT, HB_STEPS, HB_PHASE };
+#define HB_OTHER (-2.0)
+
+typedef int (*arr_fn)(void *, const unsigned *, size_t, void *);
+typedef int (*arr3_fn)(void *, const unsigned *, size_t, void *, size_t);
+typedef int (*step2_fn)(void *, double, double, int);
+typedef int (*step3_fn)(void *, double, double, bool, bool *, bool *, bool *, double *);
+typedef int (*time_fn)(void *, double);
+typedef int (*vec_fn)(void *, double *, size_t);
+
+typedef struct {
+    void *fn;            /* fmi2Get/Set<T> or fmi3Get/Set<T> */
+    void *comp;
+    const unsigned *vrs;
+    int64_t n;
+    int32_t n_values;    /* FMI 3: nValues after the buffer */
+    int32_t type;        /* T_*: the FMI buffer's element type */
+    void *typed;         /* that buffer (== values for T_F8) */
+    double *values;      /* float64 values: a bus slice or the unit's staging inputs */
+} port;
+
+typedef struct {
+    int32_t kind;        /* FMI2_CS, FMI3_CS, ME_FIXED */
+    int32_t rk4;         /* ME_FIXED: rk4 (1) or euler (0) */
+    void *comp;
+    void *do_step;
+    bool *event, *terminate, *early;  /* fmi3DoStep out-arguments */
+    double *last;
+    int64_t n_in;
+    const int64_t *in_index;
+    double *in_values;
+    const double *scale, *shift;      /* NULL: no unit conversion */
+    int64_t n_round;
+    const int64_t *round_idx;
+    const int32_t *round_mode;
+    int64_t n_check;                  /* range checks, flattened in Python's order */
+    const int64_t *check_idx;
+    const double *check_lo, *check_hi;
+    int64_t n_in_ports, n_out_ports;
+    port *in_ports, *out_ports;
+    /* ME_FIXED (no event indicators, no time events, no completed steps) */
+    void *set_time, *set_x, *get_dx;
+    int64_t nx;
+    double sub;                       /* sub-step (the communication step if none given) */
+    double *x, *xt, *dx, *k1, *k2, *k3, *k4, *xn;
+    double *me_time;                  /* the instance's clock, shared with Python */
+} unit;
+
+typedef struct {
+    double h;
+    int64_t n_units;
+    unit *units;
+    int64_t n_sig;
+    const int64_t *sig_index;
+    const double *const *sig_samples;
+    double *bus;
+    volatile double *hb;
+    const volatile int64_t *log_seq;  /* MessageLog.seq, mirrored by cosim.fmu */
+    int64_t every;
+    int64_t n_rec;
+    const int64_t *rec_index;
+    int64_t n_conv;
+    const int64_t *conv_cols;
+    const double *conv_scale, *conv_shift;
+    double *block;                    /* the trace stream's row block (C order) */
+    int64_t block_rows;
+    int64_t rows;                     /* in/out: rows filled */
+    int64_t k_done;                   /* out: the next step to run */
+    int32_t err_unit, err_port, err_status, err_pad;
+    int64_t err_seq;
+} state;
+
+static void to_typed(const port *p) {
+    int64_t i, n = p->n;
+    const double *v = p->values;
+    switch (p->type) {
+    case T_F4: for (i = 0; i < n; i++) ((float *)p->typed)[i] = (float)v[i]; break;
+    case T_I1: for (i = 0; i < n; i++) ((int8_t *)p->typed)[i] = (int8_t)v[i]; break;
+    case T_U1: for (i = 0; i < n; i++) ((uint8_t *)p->typed)[i] = (uint8_t)v[i]; break;
+    case T_I2: for (i = 0; i < n; i++) ((int16_t *)p->typed)[i] = (int16_t)v[i]; break;
+    case T_U2: for (i = 0; i < n; i++) ((uint16_t *)p->typed)[i] = (uint16_t)v[i]; break;
+    case T_I4: for (i = 0; i < n; i++) ((int32_t *)p->typed)[i] = (int32_t)v[i]; break;
+    case T_U4: for (i = 0; i < n; i++) ((uint32_t *)p->typed)[i] = (uint32_t)v[i]; break;
+    case T_I8: for (i = 0; i < n; i++) ((int64_t *)p->typed)[i] = (int64_t)v[i]; break;
+    case T_U8: for (i = 0; i < n; i++) ((uint64_t *)p->typed)[i] = (uint64_t)v[i]; break;
+    case T_BOOL: for (i = 0; i < n; i++) ((bool *)p->typed)[i] = v[i] != 0.0; break;
+    default: break;
+    }
+}
+
+static void from_typed(const port *p) {
+    int64_t i, n = p->n;
+    double *v = p->values;
+    switch (p->type) {
+    case T_F4: for (i = 0; i < n; i++) v[i] = ((float *)p->typed)[i]; break;
+    case T_I1: for (i = 0; i < n; i++) v[i] = ((int8_t *)p->typed)[i]; break;
+    case T_U1: for (i = 0; i < n; i++) v[i] = ((uint8_t *)p->typed)[i]; break;
+    case T_I2: for (i = 0; i < n; i++) v[i] = ((int16_t *)p->typed)[i]; break;
+    case T_U2: for (i = 0; i < n; i++) v[i] = ((uint16_t *)p->typed)[i]; break;
+    case T_I4: for (i = 0; i < n; i++) v[i] = ((int32_t *)p->typed)[i]; break;
+    case T_U4: for (i = 0; i < n; i++) v[i] = ((uint32_t *)p->typed)[i]; break;
+    case T_I8: for (i = 0; i < n; i++) v[i] = (double)((int64_t *)p->typed)[i]; break;
+    case T_U8: for (i = 0; i < n; i++) v[i] = (double)((uint64_t *)p->typed)[i]; break;
+    case T_BOOL: for (i = 0; i < n; i++) v[i] = ((bool *)p->typed)[i] ? 1.0 : 0.0; break;
+    default: break;
+    }
+}
+
+static int call_port(const port *p) {
+    if (p->n_values)
+        return ((arr3_fn)p->fn)(p->comp, p->vrs, (size_t)p->n, p->typed, (size_t)p->n);
+    return ((arr_fn)p->fn)(p->comp, p->vrs, (size_t)p->n, p->typed);
+}
+
+/* The fixed-step sub-steps of an ME FMU from t to t + h, as MEInstance._step_fixed. */
+static int me_deriv(state *s, const unit *u, double t, const double *x, double *k) {
+    int64_t i, nx = u->nx;
+    for (i = 0; i < nx; i++) u->xt[i] = x[i];
+    *u->me_time = t;
+    s->err_seq = *s->log_seq;  /* MEInstance._set_state quotes messages from here on */
+    if (((time_fn)u->set_time)(u->comp, t) > 1) return 1;
+    if (nx && ((vec_fn)u->set_x)(u->comp, u->xt, (size_t)nx) > 1) return 2;
+    if (nx && ((vec_fn)u->get_dx)(u->comp, u->dx, (size_t)nx) > 1) return 3;
+    for (i = 0; i < nx; i++) k[i] = u->dx[i];
+    return 0;
+}
+
+/* 0, or the failing call (1 setTime, 2 setContinuousStates, 3 getDerivatives,
+ * 4 non-finite state) with *t_fail the time it was at. */
+static int me_step(state *s, const unit *u, double t, double h, double *t_fail) {
+    double t_end = t + h, tol = 1e-12 * fmax(1.0, fabs(t_end)), sub = u->sub ? u->sub : h;
+    int64_t i, nx = u->nx;
+    double *x = u->x, *xn = u->xn;
+    int rc;
+    *u->me_time = t;
+    while (*u->me_time < t_end - tol) {
+        double t0 = *u->me_time, dt = fmin(sub, t_end - t0), t1;
+        if (t0 + dt > t_end - tol) dt = t_end - t0;
+        if ((rc = me_deriv(s, u, t0, x, u->k1))) goto fail;
+        if (u->rk4) {
+            double half = dt / 2, sixth = dt / 6.0;
+            for (i = 0; i < nx; i++) xn[i] = x[i] + half * u->k1[i];
+            if ((rc = me_deriv(s, u, t0 + dt / 2, xn, u->k2))) goto fail;
+            for (i = 0; i < nx; i++) xn[i] = x[i] + half * u->k2[i];
+            if ((rc = me_deriv(s, u, t0 + dt / 2, xn, u->k3))) goto fail;
+            for (i = 0; i < nx; i++) xn[i] = x[i] + dt * u->k3[i];
+            if ((rc = me_deriv(s, u, t0 + dt, xn, u->k4))) goto fail;
+            for (i = 0; i < nx; i++)
+                xn[i] = x[i] + sixth * (((u->k1[i] + 2 * u->k2[i]) + 2 * u->k3[i]) + u->k4[i]);
+        } else {
+            for (i = 0; i < nx; i++) xn[i] = x[i] + dt * u->k1[i];
+        }
+        t1 = (t_end - (t0 + dt) <= tol) ? t_end : t0 + dt;
+        for (i = 0; i < nx; i++)
+            if (!isfinite(xn[i])) { *t_fail = t1; return 4; }
+        for (i = 0; i < nx; i++) x[i] = xn[i];
+        *u->me_time = t1;
+        s->err_seq = *s->log_seq;
+        if (((time_fn)u->set_time)(u->comp, t1) > 1) { rc = 1; goto fail; }
+        if (nx && ((vec_fn)u->set_x)(u->comp, x, (size_t)nx) > 1) { rc = 2; goto fail; }
+    }
+    if (*u->me_time != t_end) {
+        *u->me_time = t_end;
+        s->err_seq = *s->log_seq;
+        if (((time_fn)u->set_time)(u->comp, t_end) > 1) { rc = 1; goto fail; }
+        if (nx && ((vec_fn)u->set_x)(u->comp, x, (size_t)nx) > 1) { rc = 2; goto fail; }
+    }
+    return 0;
+fail:
+    *t_fail = *u->me_time;
+    return rc;
+}
+
+static int fail(state *s, int code, int64_t k, int32_t unit_i, int32_t port_i, int status,
+                int64_t seq) {
+    s->k_done = k;
+    s->err_unit = unit_i;
+    s->err_port = port_i;
+    s->err_status = status;
+    s->err_seq = seq;
+    return code;
+}
+
+int run_steps(state *s, int64_t k0, int64_t k1) {
+    const double h = s->h;
+    double *bus = s->bus;
+    volatile double *hb = s->hb;
+    int64_t k, i, j, p;
+    for (k = k0; k < k1; k++) {
+        const double t = (double)k * h;
+        hb[HB_TIME] = t;
+        for (j = 0; j < s->n_sig; j++) bus[s->sig_index[j]] = s->sig_samples[j][k];
+        for (i = 0; i < s->n_units; i++) {
+            const unit *u = &s->units[i];
+            double *v = u->in_values;
+            int64_t seq;
+            int st;
+            hb[HB_WHAT] = (double)i;
+            for (j = 0; j < u->n_in; j++) v[j] = bus[u->in_index[j]];
+            if (u->scale) {
+                for (j = 0; j < u->n_in; j++) v[j] = v[j] * u->scale[j];
+                for (j = 0; j < u->n_in; j++) v[j] = v[j] + u->shift[j];
+            }
+            for (j = 0; j < u->n_round; j++) {
+                double *x = &v[u->round_idx[j]];
+                switch (u->round_mode[j]) {
+                case R_NEAREST: *x = rint(*x); break;
+                case R_FLOOR: *x = floor(*x); break;
+                case R_CEIL: *x = ceil(*x); break;
+                default: *x = trunc(*x); break;
+                }
+            }
+            for (j = 0; j < u->n_check; j++) {
+                double x = v[u->check_idx[j]];
+                if (!(x >= u->check_lo[j] && x <= u->check_hi[j]))
+                    return fail(s, K_RANGE, k, (int32_t)i, 0, 0, 0);
+            }
+            for (p = 0; p < u->n_in_ports; p++) {
+                const port *q = &u->in_ports[p];
+                if (!q->n) continue;
+                if (q->type != T_F8) to_typed(q);
+                seq = *s->log_seq;
+                if ((st = call_port(q)) > 1) return fail(s, K_SET, k, (int32_t)i, (int32_t)p, st, seq);
+            }
+            seq = *s->log_seq;
+            if (u->kind == FMI2_CS) {
+                st = ((step2_fn)u->do_step)(u->comp, t, h, 1);
+                if (st > 1) return fail(s, K_STEP, k, (int32_t)i, 0, st, seq);
+            } else if (u->kind == FMI3_CS) {
+                st = ((step3_fn)u->do_step)(u->comp, t, h, true, u->event, u->terminate, u->early,
+                                            u->last);
+                if (st > 1) return fail(s, K_STEP, k, (int32_t)i, 0, st, seq);
+                if (*u->terminate) return fail(s, K_TERMINATE, k, (int32_t)i, 0, st, seq);
+            } else {
+                double t_fail = t;
+                st = me_step(s, u, t, h, &t_fail);
+                if (st) {
+                    *u->me_time = t_fail;
+                    return fail(s, K_ME, k, (int32_t)i, st, 0, s->err_seq);
+                }
+            }
+            for (p = 0; p < u->n_out_ports; p++) {
+                const port *q = &u->out_ports[p];
+                if (!q->n) continue;
+                seq = *s->log_seq;
+                if ((st = call_port(q)) > 1) return fail(s, K_GET, k, (int32_t)i, (int32_t)p, st, seq);
+                if (q->type != T_F8) from_typed(q);
+            }
+        }
+        hb[HB_WHAT] = HB_OTHER;
+        if ((k + 1) % s->every == 0) {
+            double *row = s->block + s->rows * (s->n_rec + 1), *vals = row + 1;
+            row[0] = (double)(k + 1) * h;
+            for (j = 0; j < s->n_rec; j++) vals[j] = bus[s->rec_index[j]];
+            for (j = 0; j < s->n_conv; j++) {
+                double *x = &vals[s->conv_cols[j]];
+                *x = *x * s->conv_scale[j] + s->conv_shift[j];
+            }
+            s->rows++;
+            if (s->rows == s->block_rows) {
+                hb[HB_STEPS] = (double)(k + 1);
+                s->k_done = k + 1;
+                return K_BLOCK_FULL;
+            }
+        }
+        hb[HB_STEPS] = (double)(k + 1);
+    }
+    s->k_done = k1;
+    return K_OK;
+}
+
+/* A no-op, for measuring the cost of one ctypes call into the kernel. */
+int kernel_nop(state *s) { (void)s; return 0; }

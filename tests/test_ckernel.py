@@ -1,0 +1,253 @@
+"""The compiled stepping loop (cosim.ckernel) against the Python loop of cosim.master.
+
+Every case runs one scenario through both loops (ICPWB_MASTER=python / compiled) on the
+same FMUs and requires bit-identical /traces and /controller (except the wall-clock
+time_us), the same error text when an FMU fails, and the same stop behaviour; the run
+file records the loop used (`master_loop`) and, for a fallback, why.
+"""
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import c_fmus
+from cosim import ckernel
+from cosim.master import Interrupted, Master, StopFlag
+from cosim.recorder import Recorder, open_run
+from cosim.runner import RunFailed, run_scenario
+from cosim.scenario import load_scenario, load_scenario_text, parse_scenario
+from cosim.supervisor import run_supervised
+from fault_fmus import build_faulty_fmu, faulty_scenario
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
+from same_traces import compare  # noqa: E402
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+
+
+def run_both(loaded, tmp_path, monkeypatch, expect="compiled") -> dict[str, Path]:
+    """Run `loaded` through both loops; the run files by loop, checked identical."""
+    files = {}
+    for loop in ("python", "compiled" if expect == "compiled" else "auto"):
+        monkeypatch.setenv("ICPWB_MASTER", loop)
+        s = run_scenario(loaded, tmp_path / loop)
+        assert s["status"] == "complete", s["error"]
+        files[loop] = Path(s["run_file"])
+    with open_run(files["python"]) as a, open_run(files[list(files)[1]]) as b:
+        assert a.attrs["master_loop"] == "python"
+        assert b.attrs["master_loop"] == expect, b.attrs.get("master_loop_reason")
+        for group in ("traces", "controller"):
+            assert compare(a, b, group, {}, ignore=("time_us",)) == []
+        assert a["traces/time"].shape[0] > 100
+    return files
+
+
+def scenario(path: Path, duration: float, **over):
+    base = load_scenario(path)
+    return parse_scenario(dict(base.raw, duration=duration, **over), path.name, base.base_dir)
+
+
+@pytest.fixture(scope="module")
+def si(tmp_path_factory):
+    work = tmp_path_factory.mktemp("ck_si")
+    out = {fmi: c_fmus.build(c_fmus.SI_PHANTOM, work, fmi, ("cs", "me")) for fmi in (2, 3)}
+    # without its event indicator (the R peaks) the ME phantom has no events: compiled
+    out["me_no_events"] = c_fmus.build(c_fmus.SI_PHANTOM, work, 2, ("me",), name="NoEvents", xml_edit=lambda x:
+                                       x.replace('numberOfEventIndicators="1"', 'numberOfEventIndicators="0"'))
+    return out
+
+
+def si_plant(fmu, name: str, extra: str = "", duration: float = 2.0, controller: str = "none"):
+    text = textwrap.dedent(f"""\
+        name: {name}
+        duration: {duration}
+        seed: 1
+        roles: {{icp: Brain.p_icp, ecg: Brain.ecg_V, balloon_volume: Balloon.volume}}
+        plant:
+          communication_step: 0.001
+          fmus:
+            Balloon: {{path: builtin:Balloon}}
+            Brain: {{path: {fmu.name}{extra}}}
+          connections: [Brain.p_icp -> Balloon.icp, Balloon.volume -> Brain.v_balloon]
+          inputs: {{Balloon.position: 0.63, Brain.heart_rate: 1.0}}
+        controller: {{type: {controller}}}
+        """)
+    return load_scenario_text(text, f"{name}.yaml", fmu.parent)
+
+
+# ------------------------------------------------------------------ bit identity
+def test_the_kernel_builds_and_a_call_is_cheap():
+    assert ckernel.library() is not None
+    assert ckernel.nop_call_us(2000) < 50
+
+
+def test_plant_only_is_bit_identical(fmu_dir, tmp_path, monkeypatch):
+    run_both(scenario(SCENARIOS / "plant_only.yaml", 3.0), tmp_path, monkeypatch)
+
+
+def test_offset_free_mpc_tracking_is_bit_identical(fmu_dir, tmp_path, monkeypatch):
+    files = run_both(scenario(SCENARIOS / "tracking_offset_free_mpc.yaml", 2.0), tmp_path, monkeypatch)
+    with open_run(files["compiled"]) as f:
+        assert f["controller/time"].shape[0] > 10
+
+
+def test_fmi3_cosimulation_with_typed_outputs_is_bit_identical(si, fmu_dir, tmp_path, monkeypatch):
+    run_both(si_plant(si[3], "fmi3"), tmp_path, monkeypatch)
+
+
+def test_si_phantom_with_unit_conversions_is_bit_identical(si, fmu_dir, tmp_path, monkeypatch):
+    """Pa -> mmHg into the Balloon, m3 -> ml into the Brain, the ICP role recorded in mmHg."""
+    files = run_both(si_plant(si[2], "units"), tmp_path, monkeypatch)
+    with open_run(files["compiled"]) as f:
+        assert "conversion" in f["traces/Brain.p_icp"].attrs
+
+
+@pytest.mark.parametrize("solver", ["{method: rk4}", "{method: euler, step: 2.5e-4}"])
+def test_model_exchange_fixed_step_is_bit_identical(si, fmu_dir, tmp_path, monkeypatch, solver):
+    run_both(si_plant(si["me_no_events"], "me", f", interface: me, solver: {solver}"), tmp_path,
+             monkeypatch)
+
+
+def test_uncovered_plants_fall_back_to_python_and_say_why(si, fmu_dir, tmp_path, monkeypatch):
+    files = run_both(si_plant(si[2], "cvode", ", interface: me", duration=1.0), tmp_path, monkeypatch,
+                     expect="python")
+    with open_run(files["auto"]) as f:
+        assert "cvode" in f.attrs["master_loop_reason"]
+    events = run_both(si_plant(si[2], "events", ", interface: me, solver: {method: rk4}", duration=1.0),
+                      tmp_path / "ev", monkeypatch, expect="python")
+    with open_run(events["auto"]) as f:
+        assert "event indicators" in f.attrs["master_loop_reason"]
+    monkeypatch.setenv("ICPWB_MASTER", "compiled")
+    with pytest.raises(Exception, match="compiled master loop cannot run this plant"):
+        Master(si_plant(si[2], "forced", ", interface: me", duration=1.0)).run(
+            Recorder(tmp_path / "forced.h5", {}))
+
+
+# ------------------------------------------------------------------ failures
+def test_a_discarded_step_gives_the_same_error_through_both_loops(tmp_path, monkeypatch):
+    from test_discard_fmu import build_fmu, expected_error, scenario_text
+
+    fmu = build_fmu(tmp_path / "discard")
+    loaded = load_scenario_text(scenario_text("discard", fmu.name, 0.25), "discard.yaml", fmu.parent)
+    errors, lengths = {}, {}
+    for loop in ("python", "compiled"):
+        monkeypatch.setenv("ICPWB_MASTER", loop)
+        with pytest.raises(RunFailed) as info:
+            run_scenario(loaded, tmp_path / loop)
+        errors[loop] = str(info.value)
+        with open_run(tmp_path / loop / "discard" / "run.h5") as f:
+            assert f.attrs["master_loop"] == loop
+            lengths[loop] = f["traces/time"][:]
+    assert errors["python"] == errors["compiled"] and expected_error(0.25) in errors["compiled"]
+    assert np.array_equal(lengths["python"], lengths["compiled"])
+
+
+def test_an_fmu_whose_state_diverges_fails_alike_with_a_controller(fmu_dir, tmp_path, monkeypatch):
+    """A Balloon turned non-finite by a ramp controller: the same message and traces."""
+    from test_faults import FAULTY_BALLOON, scenario as faults_scenario
+
+    errors, traces = {}, {}
+    for loop in ("python", "compiled"):
+        monkeypatch.setenv("ICPWB_MASTER", loop)
+        with pytest.raises(RunFailed) as info:
+            run_scenario(faults_scenario(FAULTY_BALLOON, tmp_path / loop, name="fmufail", duration=3.0),
+                         tmp_path / loop)
+        errors[loop] = str(info.value)
+        with open_run(tmp_path / loop / "fmufail" / "run.h5") as f:
+            assert f.attrs["master_loop"] == loop
+            traces[loop] = {k: f["traces"][k][:] for k in f["traces"]}
+    assert errors["python"] == errors["compiled"] and "Balloon: doStep at t=0.85" in errors["python"]
+    for k, v in traces["python"].items():
+        assert np.array_equal(v, traces["compiled"][k], equal_nan=True)
+
+
+@pytest.fixture(scope="module")
+def faulty_fmu(tmp_path_factory) -> Path:
+    return build_faulty_fmu(tmp_path_factory.mktemp("ck_faulty"))
+
+
+def test_the_watchdog_kills_a_spinning_fmu_under_the_compiled_loop(faulty_fmu, tmp_path, monkeypatch):
+    monkeypatch.setenv("ICPWB_MASTER", "compiled")
+    loaded = load_scenario_text(faulty_scenario("spin", faulty_fmu, "spin", fault_time=0.7, duration=5.0),
+                                "spin.yaml", tmp_path)
+    with pytest.raises(RunFailed) as info:
+        run_supervised(loaded, tmp_path, watchdog_s=1.5)
+    assert str(info.value) == "spin: failed: watchdog: Crashy (doStep) did not return within 1.5 s at t=0.70 s"
+    with open_run(tmp_path / "spin" / "run.h5") as f:
+        assert f.attrs["master_loop"] == "compiled"
+
+
+def test_a_crash_under_the_compiled_loop_is_named_by_the_supervisor(faulty_fmu, tmp_path, monkeypatch):
+    monkeypatch.setenv("ICPWB_MASTER", "compiled")
+    loaded = load_scenario_text(faulty_scenario("crash", faulty_fmu, "segfault", fault_time=1.5),
+                                "crash.yaml", tmp_path)
+    with pytest.raises(RunFailed) as info:
+        run_supervised(loaded, tmp_path)
+    assert "Crashy: FMU crashed (SIGSEGV) in doStep at t=1.50 s" in str(info.value)
+    with open_run(tmp_path / "crash" / "run.h5") as f:
+        assert f["traces/time"].shape[0] == 1000  # the blocks flushed before the crash
+
+
+# ------------------------------------------------------------------ stopping
+def test_the_stop_flag_interrupts_both_loops_at_the_same_step(fmu_dir, tmp_path):
+    loaded = scenario(SCENARIOS / "plant_only.yaml", 3.0)
+    seen = {}
+    for loop in ("python", "compiled"):
+        master, rec = Master(loaded, loop=loop), Recorder(tmp_path / f"{loop}.h5", {})
+        stop = StopFlag()
+
+        def progress(t: float) -> None:
+            if t >= 1.0:
+                stop.reason = "interrupted by test"
+        hb = np.zeros(4)
+        try:
+            with pytest.raises(Interrupted, match="interrupted by test"):
+                master.run(rec, progress, stop=stop, heartbeat=hb)
+        finally:
+            rec.close("interrupted")
+            master.close()
+        seen[loop] = hb[2]
+        with open_run(tmp_path / f"{loop}.h5") as f:
+            seen[loop] = (hb[2], f["traces/time"][:].tolist())
+    assert seen["python"] == seen["compiled"] and seen["python"][0] == 1000
+
+
+def test_ctrl_c_interrupts_the_compiled_loop(fmu_dir, tmp_path, monkeypatch):
+    monkeypatch.setenv("ICPWB_MASTER", "compiled")
+
+    def progress(t: float) -> None:
+        if t >= 1.0:
+            os.kill(os.getpid(), signal.SIGINT)
+    loaded = scenario(SCENARIOS / "plant_only.yaml", 5.0)
+    try:
+        s = run_scenario(loaded, tmp_path, progress=progress)
+        status, error = s["status"], s["error"]
+    except RunFailed as exc:
+        status, error = exc.status, str(exc)
+    assert status == "interrupted" and "Ctrl-C" in error
+    with open_run(tmp_path / loaded.scenario.name / "run.h5") as f:
+        assert f.attrs["master_loop"] == "compiled"
+        assert 1.0 <= f["traces/time"][-1] < 1.1
+
+
+def test_the_scenario_chooses_the_loop_and_the_summary_says_which(fmu_dir, tmp_path, monkeypatch):
+    """plant.master overrides $ICPWB_MASTER; summary.json names the loop and, for the
+    Python one, why; a wrong name is refused when the scenario is read."""
+    monkeypatch.setenv("ICPWB_MASTER", "compiled")
+    loaded = load_scenario(SCENARIOS / "plant_only.yaml")
+    raw = dict(loaded.raw, duration=0.5)
+    raw["plant"] = dict(raw["plant"], master="python")
+    s = run_scenario(parse_scenario(raw, "po.yaml", loaded.base_dir), tmp_path)
+    assert s["master_loop"] == "python" and s["master_loop_reason"] == "python loop requested"
+    raw["plant"]["master"] = "auto"
+    s = run_scenario(parse_scenario(dict(raw, name="po_auto"), "po.yaml", loaded.base_dir), tmp_path)
+    assert s["master_loop"] == "compiled" and "master_loop_reason" not in s
+    raw["plant"]["master"] = "fast"
+    with pytest.raises(Exception, match="plant.master"):
+        parse_scenario(raw, "po.yaml", loaded.base_dir)
