@@ -15,7 +15,9 @@ the previous active set, through its set-up-once `daqp.Model`.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from time import perf_counter_ns
 
 import numpy as np
 
@@ -82,6 +84,16 @@ class CondensedMPC:
         self.lead = lead_s
         self.Ac = np.block([[self.gam_p, -I, Z], [self.gam_p + lead_s * self.gam_v, I, Z],
                             [self.gam_v, Z, -I], [self.gam_v, Z, I]])
+        # The state rows' bounds are limits less an affine function of [x0; d] (d: an input
+        # disturbance over the horizon): one matrix product a tick, `_M @ [x0; d]`.
+        n = A.shape[0]
+        self._n = n
+        pos, vel = np.hstack([self.phi_p, self.gam_p]), np.hstack([self.phi_v, self.gam_v])
+        self._M = np.vstack([pos, pos + lead_s * vel, vel, vel])
+        self._xd = np.zeros(n + N)
+        self._off = np.zeros(4 * N)
+        self._m2gT = -2.0 * self.gam_p.T  # f[:N] = -2 Gp^T (r - off_p); the 2 is exact
+        self._res = np.zeros(N)
         # Simple bounds first (DAQP convention: the first nz entries of the bounds).
         self.bu = np.concatenate([np.full(N, limits.u[1]), np.full(2 * N, 1e30), np.zeros(4 * N)])
         self.bl = np.concatenate([np.full(N, limits.u[0]), np.zeros(2 * N), np.zeros(4 * N)])
@@ -92,9 +104,10 @@ class CondensedMPC:
         self.bu[g + N:g + 2 * N] = inf
         self.bl[g + 2 * N:g + 3 * N] = -inf
         self.bu[g + 3 * N:] = inf
-        self._g = np.zeros(N)
+        self.limits = limits
         self.solver = solver
         self.failures = 0
+        self.solve_ns: list[int] = []
         self.last_u = np.zeros(N)
         self._setup = False
         if solver == "daqp":
@@ -104,32 +117,65 @@ class CondensedMPC:
         elif solver != "osqp":
             raise ValueError(f"unknown QP solver '{solver}' (daqp or osqp)")
 
+    @property
+    def limits(self) -> Limits:
+        return self._limits
+
+    @limits.setter
+    def limits(self, lim: Limits) -> None:
+        """The box; the state rows' bound vectors follow (a new floor sets a new box)."""
+        N, inf = self.N, 1e30
+        self._limits = lim
+        self._hi = np.concatenate([np.full(N, lim.pos[1]), np.full(N, inf), np.full(N, lim.vel[1]),
+                                   np.full(N, inf)])
+        self._lo = np.concatenate([np.full(N, -inf), np.full(N, lim.pos[0]), np.full(N, -inf),
+                                   np.full(N, lim.vel[0])])
+
     def qp(self, x0, r, w_pos=None, w_vel=None):
         """(H, f, A, bl, bu) of the QP for this tick (also for checking against other solvers).
 
         r: reference r_{k+1..k+N} [mm]; w_pos/w_vel: the predicted effect of the
         disturbance on position/velocity (and the output offset C_d d for position).
         Only the linear term and the bounds of the state rows change from tick to tick."""
-        N, lim = self.N, self.limits
-        x0 = np.asarray(x0, float)
-        off_p = self.phi_p @ x0
-        off_v = self.phi_v @ x0
+        N = self.N
+        off = self._M[:, :self._n] @ np.asarray(x0, float)
         if w_pos is not None:
-            off_p += w_pos
+            off[:N] += w_pos
+            off[N:2 * N] += w_pos
         if w_vel is not None:
-            off_v += w_vel
-        np.dot(self.gam_p.T, np.asarray(r, float) - off_p, out=self._g)
-        np.multiply(self._g, -2.0, out=self.f[:N])
-        g = 3 * N
-        np.subtract(lim.pos[1], off_p, out=self.bu[g:g + N])
-        np.subtract(lim.pos[0], off_p + self.lead * off_v, out=self.bl[g + N:g + 2 * N])
-        np.subtract(lim.vel[1], off_v, out=self.bu[g + 2 * N:g + 3 * N])
-        np.subtract(lim.vel[0], off_v, out=self.bl[g + 3 * N:])
+            off[N:2 * N] += self.lead * np.asarray(w_vel)
+            off[2 * N:3 * N] += w_vel
+            off[3 * N:] += w_vel
+        return self._assemble(off, r)
+
+    def qp_d(self, x0, r, d):
+        """`qp` for an input disturbance d_0..d_{N-1} (w = Gamma d), in one product."""
+        self._xd[:self._n] = x0
+        self._xd[self._n:] = d
+        np.dot(self._M, self._xd, out=self._off)
+        return self._assemble(self._off, r)
+
+    def _assemble(self, off: np.ndarray, r) -> tuple:
+        g = 3 * self.N
+        np.subtract(r, off[:self.N], out=self._res)
+        np.dot(self._m2gT, self._res, out=self.f[:self.N])
+        np.subtract(self._hi, off, out=self.bu[g:])
+        np.subtract(self._lo, off, out=self.bl[g:])
         return self.H, self.f, self.Ac, self.bl, self.bu
 
     def solve(self, x0, r, w_pos=None, w_vel=None) -> tuple[float, int]:
         """First input of the optimal sequence and a status (1 = optimal)."""
-        H, f, A, bl, bu = self.qp(x0, r, w_pos, w_vel)
+        t0 = perf_counter_ns()
+        return self._solve(t0, *self.qp(x0, r, w_pos, w_vel))
+
+    def solve_d(self, x0, r, d) -> tuple[float, int]:
+        """`solve` with an input disturbance over the horizon (`qp_d`)."""
+        t0 = perf_counter_ns()
+        return self._solve(t0, *self.qp_d(x0, r, d))
+
+    def _solve(self, t0: int, H, f, A, bl, bu) -> tuple[float, int]:
+        """Solve the assembled QP; `t0` (ns) began the assembly: `solve_ns` holds what a
+        solve costs, assembly and solver (what benchmarks/controller_tick.py times)."""
         if self.solver == "daqp":
             if not self._setup:
                 self.model.setup(H, f, A, bu, bl, np.zeros(len(bu), dtype=np.int32))
@@ -141,15 +187,24 @@ class CondensedMPC:
         else:
             z, ok = self._solve_osqp(H, f, A, bl, bu)
             status = 1 if ok else -1
-        if not ok or not np.all(np.isfinite(z)):
+        self.solve_ns.append(perf_counter_ns() - t0)
+        if not ok or not math.isfinite(float(np.add.reduce(z))):
             self.failures += 1
             status = min(int(status), -1)
             # Fall back to the rest of the last good plan (shifted), which respects the
             # input box; at worst zero current.
             self.last_u = np.append(self.last_u[1:], 0.0)
             return float(np.clip(self.last_u[0], *self.limits.u)), int(status)
-        self.last_u = z[: self.N].copy()
+        self.last_u[:] = z[: self.N]
         return float(z[0]), int(status)
+
+    def timing_us(self) -> dict[str, float]:
+        """p50 and p99 of the solves (QP assembly, solver update and solve) [us]."""
+        if not self.solve_ns:
+            return {}
+        us = np.asarray(self.solve_ns, float) / 1e3
+        return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)),
+                "n": len(us)}
 
     def _solve_osqp(self, H, f, A, bl, bu):
         import osqp

@@ -99,6 +99,9 @@ class Observer:
         self.n = n
         self.dm = dm
         self.z = np.zeros(n + 1)
+        # The update as one product: z+ = [Aa - L Ca, Ba, L] [z; u; y] (a tick's budget).
+        self._G = np.hstack([self.Aa - np.outer(self.L, self.Ca), self.Ba[:, None], self.L[:, None]])
+        self._v = np.zeros(n + 3)
 
     def reset(self, x0) -> None:
         self.z[:] = 0.0
@@ -106,8 +109,11 @@ class Observer:
 
     def update(self, u: float, y: float) -> None:
         """One step: z+ = Aa z + Ba u + L (y - Ca z), with the measurement of this tick."""
-        innovation = y - self.Ca @ self.z
-        self.z = self.Aa @ self.z + self.Ba * u + self.L * innovation
+        v = self._v
+        v[:-2] = self.z
+        v[-2] = u
+        v[-1] = y
+        np.dot(self._G, v, out=self.z)
 
     @property
     def x(self) -> np.ndarray:
@@ -233,6 +239,9 @@ class DisturbanceMemory:
     def predict(self, phase: int, N: int, period: int | None, out: np.ndarray, fallback: float) -> None:
         if not self.have_prev:
             out[:] = fallback
+            return
+        if phase + N <= self.prev_len and (not period or phase + N <= period):
+            out[:] = self.prev[phase:phase + N]  # no wrap, no hold: a slice
             return
         idx = phase + np.arange(N)
         if period:

@@ -22,6 +22,7 @@ memory is reshaped), and the loop is told about each completed beat through `on_
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 
@@ -70,6 +71,7 @@ class PulseReference:
         self.on_period: Callable[[Period], None] | None = None
         self._r = np.zeros(horizon)
         self._steps = np.arange(1, horizon + 1)
+        self._tab_shape, self._tab_stretch = None, None
         self.reset()
 
     def reset(self) -> None:
@@ -106,19 +108,42 @@ class PulseReference:
         if self.timing == "rr" and rr is not None:
             self.stretch = rr / self.rr_ref_s
 
+    def _tables(self) -> tuple[list[float], np.ndarray]:
+        """The running pulse at every tick since its trigger, as `now` (scalar) and
+        `preview` (vectorised) compute it, the same float operations: a tick reads a
+        table instead of interpolating. Rebuilt when the shape or the stretch changes."""
+        if self.shape is not self._tab_shape or self.stretch != self._tab_stretch:
+            n = int(np.ceil(self.shape.length_s * self.stretch / self.dt)) + self.N + 2
+            ahead = np.arange(n) * self.dt
+            if self.stretch != 1.0:
+                ahead /= self.stretch
+            self._now_tab = [self.shape.position(float(a)) for a in ahead]
+            self._prev_tab = self.shape.position(ahead)
+            self._tab_shape, self._tab_stretch = self.shape, self.stretch
+        return self._now_tab, self._prev_tab
+
     def now(self, phase: int) -> float:
         if phase < 0:
             return self.shape.baseline_mm
-        return self.shape.position(phase * self.dt / self.stretch)
+        tab = self._tables()[0]
+        return tab[phase] if phase < len(tab) else self.shape.baseline_mm
 
     def preview(self, phase: int) -> np.ndarray:
         """r_{k+1..k+N}: the current pulse, then the next one expected after one RR interval."""
         if phase < 0:
             self._r[:] = self.shape.baseline_mm
             return self._r
-        ahead = (phase + self._steps) * self.dt
         rr = self.qrs.rr_s
-        if rr is not None and rr > self.shape.length_s * self.stretch:
+        wraps = rr is not None and rr > self.shape.length_s * self.stretch
+        if not (wraps and (phase + self.N) * self.dt >= rr):  # the horizon stays in this beat
+            tab = self._tables()[1]
+            if phase + self.N < len(tab):
+                self._r[:] = tab[phase + 1:phase + self.N + 1]
+            else:  # the table runs N ticks past the pulse: all of it is baseline
+                self._r[:] = self.shape.baseline_mm
+            return self._r
+        ahead = (phase + self._steps) * self.dt
+        if wraps:
             ahead = np.where(ahead >= rr, ahead - rr, ahead)
         if self.stretch != 1.0:
             ahead /= self.stretch
@@ -252,7 +277,7 @@ class MPCStrategy(_DeviationMPC):
         return du + self.u_op, status
 
     def summary(self) -> dict:
-        return {"qp_failures": self.mpc.failures}
+        return {"qp_failures": self.mpc.failures, "qp_timing_us": self.mpc.timing_us()}
 
 
 class OffsetFreeStrategy(_DeviationMPC):
@@ -312,8 +337,7 @@ class OffsetFreeStrategy(_DeviationMPC):
         if self.dm.kind == "output":
             du, status = self.mpc.solve(self.obs.x, r, self._d, None)
         else:
-            du, status = self.mpc.solve(self.obs.x, r, self.mpc.gam_p @ self._d,
-                                        self.mpc.gam_v @ self._d)
+            du, status = self.mpc.solve_d(self.obs.x, r, self._d)
         self.obs.update(du, pos - self.y_op)
         if self.periodic and phase >= 0:
             self.memory.record(phase - self.memory_lag, self.obs.d)
@@ -358,7 +382,8 @@ class OffsetFreeStrategy(_DeviationMPC):
 
     def summary(self) -> dict:
         conv = self.memory.convergence
-        return {"qp_failures": self.mpc.failures, "disturbance_model": self.dm.kind,
+        return {"qp_failures": self.mpc.failures, "qp_timing_us": self.mpc.timing_us(),
+                "disturbance_model": self.dm.kind,
                 "periodic_memory": self.periodic, "detectability_sv": self.detect_sv,
                 "guard_trips": self.guard_trips, "memory_resamples": self.memory.resamples,
                 "last_convergence_mm": conv if np.isfinite(conv) else None}
@@ -410,7 +435,7 @@ class TrackingController(Controller):
         log[2] = phase
         log[3] = self.strategy.d_hat
         conv = self.strategy.convergence_mm
-        log[4] = conv if np.isfinite(conv) else -1.0
+        log[4] = conv if math.isfinite(conv) else -1.0
 
     def summary(self) -> dict:
         ref = self.ref

@@ -14,16 +14,29 @@ def mean_and_amplitude(p: np.ndarray) -> tuple[float, float]:
     return float(p.mean()), float(p.max() - p.min())
 
 
+def peaks(x: np.ndarray, height: float, distance: int) -> np.ndarray:
+    """Indices of local maxima of x at or above `height`, at least `distance` samples
+    apart (the higher one kept), in order: scipy.signal.find_peaks(x, height, distance)
+    for signals without plateaus, without scipy.signal's 0.5 s import in every run."""
+    x = np.asarray(x, float)
+    i = np.flatnonzero((x[1:-1] > x[:-2]) & (x[1:-1] >= x[2:]) & (x[1:-1] >= height)) + 1
+    if distance <= 1 or i.size < 2:
+        return i
+    keep = np.ones(i.size, bool)
+    for j in np.argsort(-x[i], kind="stable"):  # highest first; it removes its neighbours
+        if keep[j]:
+            near = np.abs(i - i[j]) < distance
+            near[j] = False
+            keep &= ~near
+    return i[keep]
+
+
 def r_peaks(time: np.ndarray, ecg: np.ndarray, min_rr_s: float = 0.3) -> np.ndarray:
     """Offline R-peak times of a recorded ECG (for per-beat tables, not for control)."""
-    from scipy.signal import find_peaks  # scipy.signal costs ~0.5 s to import: only here
-
     if ecg.size < 3 or not np.isfinite(ecg).all() or np.ptp(ecg) == 0:
         return np.empty(0)
     dt = float(np.median(np.diff(time)))
-    peaks, _ = find_peaks(ecg, height=ecg.min() + 0.6 * np.ptp(ecg),
-                          distance=max(1, int(min_rr_s / dt)))
-    return time[peaks]
+    return time[peaks(ecg, ecg.min() + 0.6 * np.ptp(ecg), max(1, int(min_rr_s / dt)))]
 
 
 def per_beat(time: np.ndarray, x: np.ndarray, beats: np.ndarray) -> dict[str, np.ndarray]:

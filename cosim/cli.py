@@ -91,8 +91,11 @@ def print_summary(s: dict) -> None:
     if "nrmse_pct" in tracking:
         print(f"  tracking: NRMSE {tracking['nrmse_pct']:.2f} %, max error {tracking['mate_mm']:.3f} mm")
     if timing.get("n"):
+        qp = (s.get("controller") or {}).get("qp_timing_us") or {}
         print(f"  controller tick: p50 {timing['p50']:.1f} us, p99 {timing['p99']:.1f} us, "
-              f"max {timing['max']:.1f} us")
+              f"max {timing['max']:.1f} us"
+              + (f" (its QP: p50 {qp['p50']:.1f} us, ratio {timing['p50'] / qp['p50']:.2f})"
+                 if qp.get("p50") else ""))
     print("  constraint violations: " + ", ".join(f"{k} {'n/a' if v != v else v}"
                                                   for k, v in cv.items()))
     for w in s.get("warnings") or []:

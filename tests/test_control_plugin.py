@@ -125,6 +125,7 @@ def test_build_takes_channels_from_the_roles(tmp_path):
     assert c.dt == DT and c.shape.magnitude_mm == 0.5
     assert c.summary() == {"kind": "offset_free_mpc", "beats": 0, "triggers_ignored": 0,
                            "horizon": 15, "pulse_timing": "seconds", "qp_failures": 0,
+                           "qp_timing_us": {},
                            "disturbance_model": "input", "memory_resamples": 0,
                            "periodic_memory": True,
                            "detectability_sv": pytest.approx(0.011478611837420032, rel=1e-12),

@@ -32,3 +32,16 @@ def test_bad_input_is_refused():
         butter_bandpass(2, (15.0, 5.0), 100.0)
     with pytest.raises(ValueError, match="not observable"):
         place_dual(np.eye(2), np.array([1.0, 0.0]), [0.1, 0.2])
+
+
+def test_peaks_are_scipys_find_peaks():
+    from scipy.signal import find_peaks
+
+    from cosim.beats import peaks
+
+    rng = np.random.default_rng(5)
+    t = np.arange(0, 20, 0.001)
+    x = np.sin(2 * np.pi * 1.3 * t) ** 31 + 0.2 * np.sin(2 * np.pi * 7 * t) + 0.01 * rng.standard_normal(t.size)
+    for height, distance in ((0.5, 300), (0.1, 1), (0.0, 50)):
+        ref, _ = find_peaks(x, height=height, distance=distance)
+        assert np.array_equal(peaks(x, height, distance), ref)
