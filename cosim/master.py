@@ -324,6 +324,23 @@ class Master:
                 ctl_stream.write()
                 recorder.file.flush()
 
+        def events(k: int) -> bool:
+            """Python's part before step k: the stop flag and the bus checked every 50 ms
+            simulated, the controller's tick. False: the controller ended the run."""
+            t = k * h
+            hb[HB_TIME] = t
+            if k % poll == 0:
+                if stop.reason is not None:
+                    raise Interrupted(stop.reason)
+                bad = self.non_finite()
+                if bad is not None:
+                    raise FMUStepError(f"{bad} by t={t:.6g} s")
+            if ctl_stream is not None and k % ticks == 0:
+                if ctrl.finished:  # a controller may end the run (learning is done)
+                    return False
+                tick(t)
+            return True
+
         k = -1
         try:
             if compiled is not None:
@@ -331,18 +348,8 @@ class Master:
                 # poll, controller tick, progress, a full trace block) in one C call.
                 k = 0
                 while k < n_steps:
-                    t = k * h
-                    hb[HB_TIME] = t
-                    if k % poll == 0:
-                        if stop.reason is not None:
-                            raise Interrupted(stop.reason)
-                        bad = self.non_finite()
-                        if bad is not None:
-                            raise FMUStepError(f"{bad} by t={t:.6g} s")
-                    if ctl_stream is not None and k % ticks == 0:
-                        if ctrl.finished:
-                            break
-                        tick(t)
+                    if not events(k):
+                        break
                     end = min(n_steps, (k // poll + 1) * poll)
                     if ctl_stream is not None:
                         end = min(end, (k // ticks + 1) * ticks)
@@ -356,18 +363,9 @@ class Master:
                         progress(k * h)
             else:
                 for k in range(n_steps):
+                    if not events(k):
+                        break
                     t = k * h
-                    hb[HB_TIME] = t
-                    if k % poll == 0:
-                        if stop.reason is not None:
-                            raise Interrupted(stop.reason)
-                        bad = self.non_finite()
-                        if bad is not None:
-                            raise FMUStepError(f"{bad} by t={t:.6g} s")
-                    if ctl_stream is not None and k % ticks == 0:
-                        if ctrl.finished:  # a controller may end the run (learning is done)
-                            break
-                        tick(t)
                     for idx, samples in signals:  # input signals, sampled before the run
                         bus[idx] = samples[k]
                     for i, w in enumerate(wiring):
