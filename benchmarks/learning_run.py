@@ -3,8 +3,9 @@
     python benchmarks/learning_run.py [--scenario scenarios/modulation_90bpm.yaml] [--repeats 3]
 
 First the whole experiment is timed as a user runs it (median of the repeats, with the
-real-time factor). Then one more run under cProfile attributes the time to FMU stepping
-(doStep and the get/set calls into the FMUs), the controller (trigger, reference,
+real-time factor, and the unprofiled time of the GP and of all HDF5 appends). Then one
+more run under cProfile attributes the time to FMU stepping (the compiled stepping loop,
+or doStep and the get/set calls into the FMUs), the controller (trigger, reference,
 observer, QP), the GP (fit and acquisition), the learning results written as they arise
 (learning.io) and logging (HDF5 blocks of the traces). The profiler slows Python code more than C code, so the split is reported as
 shares of the profiled run, next to the unprofiled wall time.
@@ -25,7 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 PARTS = {  # part -> (file suffix, function name) pairs whose cumulative time it owns
-    "FMU stepping": [("cosim/fmu.py", "do_step"), ("cosim/fmu.py", "get"), ("cosim/fmu.py", "set")],
+    "FMU stepping": [("cosim/fmu.py", "do_step"), ("cosim/fmu.py", "get"), ("cosim/fmu.py", "set"),
+                     ("cosim/ckernel.py", "run")],
     "controller (tracking)": [("control/tracking.py", "step")],  # minus the next two, see below
     "GP fit + acquisition": [("learning/bo.py", "tell"), ("learning/bo.py", "ask"),
                              ("learning/bo.py", "posterior")],
@@ -33,6 +35,27 @@ PARTS = {  # part -> (file suffix, function name) pairs whose cumulative time it
                                                                  "info")],
     "logging (HDF5)": [("cosim/recorder.py", "write"), ("cosim/recorder.py", "close")],
 }
+
+
+class AppendClock:
+    """Wall time spent in cosim.recorder._append (every HDF5 append: traces, controller
+    log, learning tables), measured without the profiler."""
+
+    def __init__(self) -> None:
+        import cosim.recorder as recorder
+
+        self.seconds, self.module, self.inner = 0.0, recorder, recorder._append
+        recorder._append = self._timed
+
+    def _timed(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return self.inner(*args, **kwargs)
+        finally:
+            self.seconds += time.perf_counter() - t0
+
+    def close(self) -> None:
+        self.module._append = self.inner
 
 
 def run_once(scenario: Path, out: Path):
@@ -64,15 +87,21 @@ def main() -> int:
 
         build_all(Path(os.environ["ICPWB_FMU_DIR"]), log=lambda m: None)
         print(f"python {platform.python_version()}, cpus {os.cpu_count()}, scenario {Path(args.scenario).name}")
-        walls, summary = [], None
+        walls, appends, gps, summary = [], [], [], None
         for r in range(args.repeats):
+            clock = AppendClock()
             t0 = time.perf_counter()
-            summary = run_once(Path(args.scenario), Path(tmp) / f"r{r}")
+            try:
+                summary = run_once(Path(args.scenario), Path(tmp) / f"r{r}")
+            finally:
+                clock.close()
             walls.append(time.perf_counter() - t0)
+            appends.append(clock.seconds)
+            gps.append(summary["controller"]["gp_time_s"])
         sim = summary["sim_time_s"]
         wall = statistics.median(walls)
         print(f"simulated {sim:.1f} s in {wall:.2f} s wall (median of {args.repeats}; min {min(walls):.2f} s)"
-              f" -> {sim / wall:.1f}x real time (target >= 30x)")
+              f" -> {sim / wall:.1f}x real time (target >= 80x)")
         print(f"  iterations {summary['learning']['iterations']}, amplification "
               f"{summary['icp'].get('amplification', float('nan')):.3f}, controller tick p50 "
               f"{summary['controller_timing_us']['p50']:.1f} us, p99 {summary['controller_timing_us']['p99']:.1f} us")
@@ -86,8 +115,8 @@ def main() -> int:
         # The GP and the learning results run inside the controller's tick (at a beat
         # boundary): count them once.
         shares["controller (tracking)"] -= shares["GP fit + acquisition"] + shares["learning results (HDF5)"]
-        print(f"  GP fit + acquisition, unprofiled: {summary['controller']['gp_time_s']:.2f} s of the "
-              f"{wall:.2f} s")
+        print(f"  unprofiled medians: GP fit + acquisition {statistics.median(gps):.3f} s, HDF5 appends "
+              f"{statistics.median(appends):.3f} s of the {wall:.2f} s")
         print(f"\nprofiled run: {profiled:.2f} s wall (profiler overhead included)")
         print(f"{'part':<26}{'s (profiled)':>14}{'share':>9}")
         for part, s in shares.items():

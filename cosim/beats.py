@@ -16,18 +16,32 @@ def mean_and_amplitude(p: np.ndarray) -> tuple[float, float]:
 
 def peaks(x: np.ndarray, height: float, distance: int) -> np.ndarray:
     """Indices of local maxima of x at or above `height`, at least `distance` samples
-    apart (the higher one kept), in order: scipy.signal.find_peaks(x, height, distance)
-    for signals without plateaus, without scipy.signal's 0.5 s import in every run."""
+    apart (the higher kept), in order: scipy.signal.find_peaks(x, height=, distance=),
+    the same indices (a flat peak gives its middle, left-biased; ties in scipy's order),
+    without scipy.signal's 0.5 s import in every run."""
     x = np.asarray(x, float)
-    i = np.flatnonzero((x[1:-1] > x[:-2]) & (x[1:-1] >= x[2:]) & (x[1:-1] >= height)) + 1
+    if x.size < 3:
+        return np.empty(0, dtype=np.intp)
+    starts = np.flatnonzero(np.concatenate(([True], x[1:] != x[:-1])))  # runs of equal values
+    ends = np.concatenate((starts[1:], [x.size])) - 1
+    v = x[starts]
+    inner = np.arange(1, v.size - 1)
+    top = inner[(v[inner - 1] < v[inner]) & (v[inner + 1] < v[inner])]
+    i = ((starts[top] + ends[top]) // 2).astype(np.intp)
+    i = i[x[i] >= height]
     if distance <= 1 or i.size < 2:
         return i
     keep = np.ones(i.size, bool)
-    for j in np.argsort(-x[i], kind="stable"):  # highest first; it removes its neighbours
+    for j in np.argsort(x[i])[::-1]:  # highest first; it removes its near neighbours
         if keep[j]:
-            near = np.abs(i - i[j]) < distance
-            near[j] = False
-            keep &= ~near
+            k = j - 1
+            while k >= 0 and i[j] - i[k] < distance:
+                keep[k] = False
+                k -= 1
+            k = j + 1
+            while k < i.size and i[k] - i[j] < distance:
+                keep[k] = False
+                k += 1
     return i[keep]
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from h5py import h5s
 
 RUN_END_BYTES = 4096  # room for the /run_end JSON; a longer error is cut to fit
 
@@ -200,18 +201,35 @@ def _growing(group: h5py.Group, name: str, row_shape: tuple = (), unit: str = ""
     return ds
 
 
-def _append(recorder: "Recorder | None", datasets: list, columns: list) -> None:
+def _put(ds: h5py.Dataset, data: np.ndarray, chunk_rows: int = 0) -> None:
+    """Append `data` (rows along axis 0) to `ds` through h5py's low-level API: its
+    slicing machinery costs several times the write itself for blocks this small. A
+    block that is exactly one new chunk (`chunk_rows`) is written as that chunk, past
+    the selection and the chunk cache (half the time again)."""
+    dsid = ds.id
+    n = dsid.shape[0]
+    data = np.ascontiguousarray(data, dtype=dsid.dtype)
+    dsid.set_extent((n + len(data), *data.shape[1:]))
+    if chunk_rows and data.ndim == 1 and len(data) == chunk_rows and n % chunk_rows == 0:
+        dsid.write_direct_chunk((n,), data)
+        return
+    file_space = dsid.get_space()
+    file_space.select_hyperslab((n,) + (0,) * (data.ndim - 1), data.shape)
+    dsid.write(h5s.create_simple(data.shape), file_space, data)
+
+
+def _append(recorder: "Recorder | None", datasets: list, columns: list, chunk_rows: int = 0) -> None:
     """Append columns[j] (rows along axis 0) to datasets[j], flushing each: a SWMR
-    reader, or the file left by a SIGKILL, then has every row."""
+    reader, or the file left by a SIGKILL, then has every row. `chunk_rows`: the
+    datasets' chunk length, when blocks of that length may fill whole chunks."""
     if recorder is not None:
         recorder.ensure_room(sum(c.nbytes for c in columns))
     ds = None
     try:
         for ds, col in zip(datasets, columns):
-            n = ds.shape[0]
-            ds.resize(n + len(col), axis=0)
-            ds[n:] = col if col.dtype == ds.dtype else col.astype(ds.dtype)
-            ds.flush()
+            if len(col):
+                _put(ds, col, chunk_rows)
+                ds.id.flush()
     except (OSError, RuntimeError) as exc:  # h5py reports a failed write as either
         if recorder is not None:
             recorder.broken = True
@@ -229,7 +247,10 @@ class Stream:
         self.names = [c[0] for c in channels]
         self.block = np.empty((block_rows, len(channels)))
         self.rows = 0
-        rows = max(256, min(block_rows, 1 << 14))
+        # A chunk per block when the block is neither tiny nor huge: each full block is
+        # then written as one chunk (see _put).
+        self.chunk_rows = rows = (block_rows if 64 <= block_rows <= 1 << 14
+                                  else max(256, min(block_rows, 1 << 14)))
         self.datasets = [_growing(group, c[0], unit=c[1], rows=rows, dtype=c[2] if len(c) > 2 else "f8")
                          for c in channels]
 
@@ -245,7 +266,8 @@ class Stream:
     def write(self) -> None:
         if self.rows:
             data = self.block[: self.rows]
-            _append(self.recorder, self.datasets, [data[:, j] for j in range(data.shape[1])])
+            _append(self.recorder, self.datasets, [data[:, j] for j in range(data.shape[1])],
+                    self.chunk_rows)
             self.rows = 0
 
 

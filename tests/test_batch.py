@@ -225,3 +225,23 @@ def test_a_stop_ends_a_dask_batch_too(faulty_fmu, tmp_path, monkeypatch):
                                 "(Crashy in doStep) and was killed at t=0.50 s")
     assert run_status(tmp_path / "out" / "hung" / "run.h5") == "interrupted"
     assert not (tmp_path / "out" / "queued").exists()
+
+
+def test_dask_without_an_address_starts_jobs_single_threaded_workers(fmu_dir, tmp_path, worker_path,
+                                                                    monkeypatch):
+    """`--executor dask` alone is Client() as Dask users know it: a LocalCluster, here of
+    `jobs` workers with one thread each (each run is a process of its own anyway)."""
+    import distributed
+
+    started = []
+
+    class Spy(distributed.LocalCluster):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            started.append(sorted(w["nthreads"] for w in self.scheduler_info["workers"].values()))
+
+    monkeypatch.setattr(distributed, "LocalCluster", Spy)
+    path = write(PARKED, tmp_path / "lc.yaml", noise=0.05, extra=SWEEP)
+    results = run_batch(plan([path], tmp_path / "out"), jobs=3, executor="dask")
+    assert [r.status for r in results] == ["complete"] * 4
+    assert started == [[1, 1, 1]]

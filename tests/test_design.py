@@ -42,6 +42,8 @@ def test_peaks_are_scipys_find_peaks():
     rng = np.random.default_rng(5)
     t = np.arange(0, 20, 0.001)
     x = np.sin(2 * np.pi * 1.3 * t) ** 31 + 0.2 * np.sin(2 * np.pi * 7 * t) + 0.01 * rng.standard_normal(t.size)
-    for height, distance in ((0.5, 300), (0.1, 1), (0.0, 50)):
-        ref, _ = find_peaks(x, height=height, distance=distance)
-        assert np.array_equal(peaks(x, height, distance), ref)
+    quantised = np.round(x, 1)  # an ADC's ECG: flat peaks, equal heights
+    for signal in (x, quantised):
+        for height, distance in ((0.5, 300), (0.1, 1), (0.0, 50), (0.3, 3)):
+            ref, _ = find_peaks(signal, height=height, distance=distance)
+            assert np.array_equal(peaks(signal, height, distance), ref)
