@@ -22,6 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from pydantic import BaseModel
 
+DISTRIBUTION = "icp-workbench"  # this package, as pip knows it
 CONTROLLERS = "icpwb.controllers"
 LEARNERS = "icpwb.learners"
 COMMANDS = "icpwb.commands"  # callables add_command(subparsers) adding `icpwb` subcommands
@@ -261,6 +262,16 @@ _extra: dict[str, dict[str, Any]] = {CONTROLLERS: {}, LEARNERS: {}, COMMANDS: {}
 def available(group: str) -> list[str]:
     """Names registered in `group` (entry points and `register` calls)."""
     return sorted(set(_entry_points(group)) | set(_extra[group]))
+
+
+def own_plugin_modules() -> list[str]:
+    """Modules of the controllers and learners this package registers itself (names from
+    its metadata, nothing imported): what a forkserver may import ahead of the runs.
+    Third parties' plug-ins are not among them: they load in each run, where a crash
+    or a hang of theirs is contained."""
+    mods = {ep.module for group in (CONTROLLERS, LEARNERS) for ep in _entry_points(group).values()
+            if ep.dist is not None and ep.dist.name == DISTRIBUTION}
+    return sorted(mods)
 
 
 def _entry_points(group: str) -> dict[str, metadata.EntryPoint]:

@@ -358,7 +358,11 @@ def _forkserver():
             from multiprocessing import spawn
 
             ctx = mp.get_context("forkserver")
-            ctx.set_forkserver_preload(_PRELOAD)
+            # The workbench's own controllers and learners too (about 0.6 s of imports):
+            # once per forkserver instead of once per run of a sweep.
+            from .plugins import own_plugin_modules
+
+            ctx.set_forkserver_preload(_PRELOAD + own_plugin_modules())
             if not getattr(spawn.get_preparation_data, "icpwb", False):
                 original = spawn.get_preparation_data
 

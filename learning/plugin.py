@@ -32,6 +32,7 @@ from pydantic import Field, model_validator
 from cosim.plugins import Controller, Learner, LearnerPlugin, RunContext
 from cosim.scenario import Count, Finite, Strict
 
+from . import bo  # noqa: F401  (numpy/scipy only: imported with the plug-in, preloadable)
 from .loop import LearningController
 
 

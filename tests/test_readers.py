@@ -52,6 +52,9 @@ print(json.dumps({"status": info["status"], "wall_time_s": info.get("wall_time_s
 def test_readers_held_across_the_end_of_a_run(fmu_dir, tmp_path):
     """Two reader processes hold the file (SWMR) while `icpwb run` finishes it."""
     path = write(PARKED, tmp_path / "watched.yaml", duration=8.0)
+    # Paced, 2 ms a tick: the run lasts seconds, not the compiled loop's tenth of one.
+    path.write_text(path.read_text().replace("class: wbtest_controllers:Echo",
+                                             "class: wbtest_controllers:Echo\n  options: {pace_s: 0.002}"))
     h5 = tmp_path / "out" / "watched" / "run.h5"
     run = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(path), "--out",
                             str(tmp_path / "out")], cwd=tmp_path, env=ENV,

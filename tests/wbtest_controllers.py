@@ -55,18 +55,24 @@ class Ramp:
 
 
 class Echo:
-    """Records what it measured (noise included) in its log channel; commands nothing."""
+    """Records what it measured (noise included) in its log channel; commands nothing.
+    `pace_s`: wall seconds it waits each tick (a run that lasts, for readers to watch)."""
 
-    def __init__(self):
+    def __init__(self, pace_s: float = 0.0):
         self.measurements = ["Phantom.icp"]
         self.actuators = []
         self.log_channels = [("seen_icp", "mmHg")]
+        self.pace_s = pace_s
 
     def reset(self, ctx) -> None:
         pass
 
     def step(self, t, y, u, log) -> None:
         log[0] = y[0]
+        if self.pace_s:
+            import time
+
+            time.sleep(self.pace_s)
 
 
 class Exiting(Hold):
