@@ -146,3 +146,13 @@ def test_a_short_safe_run_in_cosimulation(fmu_dir, tmp_path, monkeypatch):
     assert rises.max() <= 1.0 and it.magnitude_mm.max() > 0.3  # it moved off the seed
     state = json.loads((tmp_path / "safe_short" / "summary.json").read_text())["controller"]["learner"]
     assert state["told"] == 5 and state["mean_rise_pct"]["max_observed"] == pytest.approx(rises.max())
+    # The safe set grows, and icpwb report draws it from the run file.
+    from learning.io import read_posterior
+    from learning.report import safe_set_figure
+
+    with open_run(summary["run_file"]) as f:
+        safe = np.isfinite(np.asarray(read_posterior(f)[3].acquisition))
+        paths = safe_set_figure(f, tmp_path / "report")
+    share = safe.reshape(len(safe), -1).mean(axis=1)
+    assert 0.0 < share[0] < 1.0 and share[-1] >= share[0]
+    assert {p.name for p in paths} == {"safe_set.png", "safe_set.pdf"}
