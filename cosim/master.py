@@ -115,6 +115,8 @@ class Master:
         self.bus = np.zeros(len(bus.slots))
         for ch, value in iface.constants.items():
             self.bus[self.index[ch]] = value
+        for ch in self.actuators:
+            self.bus[self.index[ch]] = self._start_of(ch)
         self.wiring: list[_Wiring] = []
         for s in bus.units:
             u = by[s.name]
@@ -142,6 +144,17 @@ class Master:
                 lo[j] = -np.inf if lim.min is None else lim.min
                 hi[j] = np.inf if lim.max is None else lim.max
         self.act_lo, self.act_hi = lo, hi
+
+    def _start_of(self, channel: str) -> float:
+        """An actuated input's value until the controller commands it: the scenario's
+        start value, else the FMU's, else 0 (a heart rate of 0 would stop a phantom's
+        beat before the first tick)."""
+        f, v = split_channel(channel)
+        value = self.sc.plant.fmus[f].parameters.get(v, self._unit(f).var(v).start)
+        try:
+            return float(value)
+        except (TypeError, ValueError):  # none, or not a number (a Boolean's "true")
+            return 0.0
 
     @staticmethod
     def _prep(unit: str, inputs: list[str], prep: dict) -> PortPrep | None:
@@ -249,7 +262,7 @@ class Master:
             n_m, n_a, n_l = len(self.measurements), len(self.actuators), len(log_ch)
             y = np.zeros(n_m)
             noise = np.zeros(n_m)
-            u_cmd = np.zeros(n_a)
+            u_cmd = self.bus[self.act_index].copy()  # a command not written holds its start
             log = np.zeros(n_l)
             has_noise = bool(np.any(self.noise_std > 0))
             converted = bool(self.interface.measurement_conversions)

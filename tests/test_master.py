@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 
+import h5py
 import numpy as np
 import pytest
 
@@ -12,6 +13,7 @@ from cosim.fmu import FMUInstance
 from cosim.baseline import PLANT
 from cosim.recorder import open_run, run_info
 from cosim.runner import RunFailed, run_scenario
+from cosim.scenario import parse_scenario
 from wbtest_scenarios import PARKED, THREE_FMU, scenario
 
 
@@ -126,3 +128,21 @@ def test_plain_fmi2_real_fmus_keep_the_bare_ctypes_ports(fmu_dir, tmp_path):
         assert m.rec_cols.size == 0 and not m.interface.measurement_conversions
     finally:
         m.close()
+
+
+@pytest.mark.parametrize("parameters, bpm", [({}, 60.0), ({"heart_rate": 90}, 90.0)])
+def test_an_actuated_input_starts_and_holds_at_its_start_value(fmu_dir, tmp_path, parameters, bpm):
+    """A controller that drives the phantom's heart rate but writes nothing: the rate is
+    the scenario's start value, else the FMU's (60 BPM), from initialisation on, not 0."""
+    loaded = scenario(PARKED, tmp_path, name=f"quiet{int(bpm)}", duration=4.0)
+    raw = dict(loaded.raw)
+    raw["plant"] = dict(raw["plant"], fmus=dict(raw["plant"]["fmus"],
+                                                Phantom={"path": "builtin:Phantom", "parameters": parameters}))
+    raw["controller"] = {"type": "python", "class": "wbtest_controllers:Quiet", "period": 0.01}
+    summary = run_scenario(parse_scenario(raw, "q.yaml", tmp_path), tmp_path)
+    with h5py.File(summary["run_file"]) as f:
+        t, ecg = f["traces/time"][:], f["traces/Phantom.ecg"][:]
+        hr = f["controller/command.Phantom.heart_rate"][:]
+    assert np.all(hr == bpm)
+    peaks = t[1:-1][(ecg[1:-1] > 0.5) & (ecg[1:-1] >= ecg[:-2]) & (ecg[1:-1] > ecg[2:])]
+    assert np.allclose(np.diff(peaks), 60.0 / bpm, atol=2e-3) and len(peaks) >= 3

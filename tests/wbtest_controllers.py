@@ -54,6 +54,21 @@ class Ramp:
         u[0] = self.start + self.rate * t
 
 
+class Quiet:
+    """Drives `actuators` but never writes them: they must hold their start values."""
+
+    def __init__(self, actuators=("Phantom.heart_rate",)):
+        self.measurements = ["Phantom.ecg"]
+        self.actuators = list(actuators)
+        self.log_channels = []
+
+    def reset(self, ctx) -> None:
+        pass
+
+    def step(self, t, y, u, log) -> None:
+        pass
+
+
 class Echo:
     """Records what it measured (noise included) in its log channel; commands nothing.
     `pace_s`: wall seconds it waits each tick (a run that lasts, for readers to watch)."""
