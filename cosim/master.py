@@ -283,13 +283,19 @@ class Master:
         rec_index, meas_index = self.record_index, self.meas_index
         rec_cols, rec_scale, rec_shift = self.rec_cols, self.rec_scale, self.rec_shift
         rec_converted = bool(rec_cols.size)
-        row = traces.row()
-        row[0] = 0.0
-        take(rec_index, out=row[1:])
-        if rec_converted:
-            vals = row[1:]
-            vals[rec_cols] = vals[rec_cols] * rec_scale + rec_shift
-        if traces.commit():
+
+        def record_row(t: float) -> bool:
+            """The trace row at time t (the recorded channels, converted); True: the
+            block is full."""
+            row = traces.row()
+            row[0] = t
+            take(rec_index, out=row[1:])
+            if rec_converted:
+                vals = row[1:]
+                vals[rec_cols] = vals[rec_cols] * rec_scale + rec_shift
+            return traces.commit()
+
+        if record_row(0.0):
             recorder.flush()
         saturated = 0
         perf = time.perf_counter_ns
@@ -388,16 +394,9 @@ class Master:
                         w.unit.do_step(t, h)
                         w.out_port.get()
                     hb[HB_WHAT] = HB_OTHER
-                    if (k + 1) % every == 0:
-                        row = traces.row()
-                        row[0] = (k + 1) * h
-                        take(rec_index, out=row[1:])
-                        if rec_converted:
-                            vals = row[1:]
-                            vals[rec_cols] = vals[rec_cols] * rec_scale + rec_shift
-                        if traces.commit():
-                            traces.write()
-                            recorder.file.flush()
+                    if (k + 1) % every == 0 and record_row((k + 1) * h):
+                        traces.write()
+                        recorder.file.flush()
                     hb[HB_STEPS] = k + 1
                     if progress is not None and (k + 1) % progress_every == 0:
                         progress((k + 1) * h)
