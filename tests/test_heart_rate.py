@@ -99,3 +99,26 @@ def test_the_pulse_keeps_seconds_or_scales_with_rr(fmu_dir, tmp_path, timing, wi
     durations = np.diff(t[late][edges + 1])[::2]
     assert len(durations) >= 6
     assert np.median(durations) == pytest.approx(width, abs=0.011)
+
+
+def test_respiration_is_off_by_default_and_modulates_the_mean_when_on(fmu_dir, tmp_path):
+    """V_resp ml at resp_rate: the beat means follow a sine of about P*E*V_resp mmHg
+    (exp law at rest, 15 mmHg x 0.11/ml) at the breathing period; 0 by default."""
+    means = {}
+    for v_resp in (0.0, 0.2):
+        loaded = scenario(PARKED, tmp_path, name=f"resp{v_resp}", duration=30.0)
+        raw = dict(loaded.raw)
+        raw["plant"] = dict(raw["plant"], fmus=dict(raw["plant"]["fmus"], Phantom={
+            "path": "builtin:Phantom", "parameters": {"heart_rate": 60, "V_resp": v_resp}}))
+        s = run_scenario(parse_scenario(raw, "r.yaml", tmp_path), tmp_path)
+        with h5py.File(s["run_file"]) as f:
+            start, mean = f["beats/start_s"][:], f["beats/mean"][:]
+        means[v_resp] = (start, mean)
+    assert np.ptp(means[0.0][1][2:]) < 0.01  # no breathing: flat beat means
+    start, mean = means[0.2]
+    late = start > 5.0
+    swing = np.ptp(mean[late]) / 2.0
+    assert swing == pytest.approx(15.0 * 0.11 * 0.2, rel=0.25)  # 1-s beats sample a 5-s sine
+    spectrum = np.abs(np.fft.rfft(mean[late] - mean[late].mean()))
+    freqs = np.fft.rfftfreq(late.sum(), d=1.0)  # one beat a second
+    assert freqs[int(np.argmax(spectrum))] == pytest.approx(12.0 / 60.0, abs=0.02)
