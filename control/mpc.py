@@ -94,17 +94,10 @@ class CondensedMPC:
         self._off = np.zeros(4 * N)
         self._m2gT = -2.0 * self.gam_p.T  # f[:N] = -2 Gp^T (r - off_p); the 2 is exact
         self._res = np.zeros(N)
-        # Simple bounds first (DAQP convention: the first nz entries of the bounds).
+        # Simple bounds first (DAQP convention: the first nz entries of the bounds); the
+        # state rows' 4N bounds are written by each assembly (`_assemble`, from `limits`).
         self.bu = np.concatenate([np.full(N, limits.u[1]), np.full(2 * N, 1e30), np.zeros(4 * N)])
         self.bl = np.concatenate([np.full(N, limits.u[0]), np.zeros(2 * N), np.zeros(4 * N)])
-        # Rows [Gp,-I] and [Gv,-I] carry only an upper bound, [Gp,+I] and [Gv,+I] only a lower.
-        inf = 1e30
-        g = 3 * N
-        self.bl[g:g + N] = -inf
-        self.bu[g + N:g + 2 * N] = inf
-        self.bl[g + 2 * N:g + 3 * N] = -inf
-        self.bu[g + 3 * N:] = inf
-        self.limits = limits
         self.solver = solver
         self.failures = 0
         self.solve_ns: list[int] = []

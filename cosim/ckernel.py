@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .fmi_types import PortGroup, TypedPort
-from .fmu import _LABELS, FMUInstance, FMUStepError, MessageLog, RealPort
+from .fmu import FMUInstance, FMUStepError, MessageLog, RealPort
 
 SOURCE = Path(__file__).parent / "c" / "kernel.c"
 # -ffp-contract=off: no fused multiply-add, so x * a + b rounds twice as numpy does.
@@ -353,14 +353,12 @@ class CompiledLoop:
             p = self.ports[i][0 if code == K_SET else 1][s.err_port]
             what = "set" if code == K_SET else "get"
             if type(p) is RealPort:
-                return FMUStepError(f"{u.name}: {what}Real failed: {u.log.last(seq)}")
+                return u.real_call_failed(what, seq)
             return u.step_error(f"{what}{p.spec.label} failed", seq)
         if code == K_STEP:
-            label = _LABELS[st] if 0 <= st < len(_LABELS) else str(st)
-            return FMUStepError(f"{u.name}: doStep at t={t:.9g} s returned {label}: {u.log.last(seq)}")
+            return u.step_failed(t, st, seq)
         if code == K_TERMINATE:
-            return FMUStepError(f"{u.name}: doStep at t={t:.9g} s: the FMU asks to terminate the simulation "
-                                f"(at t={u._last.value:.9g} s): {u.log.last(seq)}")
+            return u.terminated(t, seq)
         if code == K_RANGE:
             vals, prep = w.in_port.values, w.in_port.prep
             for idx, lo, hi, names in prep.checked:
@@ -373,11 +371,10 @@ class CompiledLoop:
         if code == K_ME:
             which = s.err_port
             if which == 4:
-                return FMUStepError(f"{u.name}: {u.solver.method} step to t={u.time:.9g} s gave a "
-                                    f"non-finite state")
+                return u.non_finite_state(u.time)
             if which == 3:  # MEInstance reads the sequence number after getDerivatives
                 seq = MessageLog.seq
-            return FMUStepError(f"{u.name}: {_ME_CALLS[which]} at t={u.time:.9g} s failed: {u.log.last(seq)}")
+            return u.call_failed(_ME_CALLS[which], seq)
         return FMUStepError(f"{u.name}: the compiled loop failed (code {code})")
 
 

@@ -21,7 +21,7 @@ from fmpy.fmi3 import FMU3Slave
 
 from . import fmi_types
 from .fmi_types import PortSpec
-from .fmu import _LABELS, FMUBase, FMUError, FMUStepError, MessageLog, VarInfo, sha256
+from .fmu import FMUBase, FMUError, FMUStepError, MessageLog, VarInfo, sha256
 
 FMI3_WARNING = 1
 
@@ -151,8 +151,10 @@ class FMU3Instance(FMI3Common):
                                self._a_last)
         if status > FMI3_WARNING or self._terminate.value:
             if status <= FMI3_WARNING:
-                raise FMUStepError(f"{self.name}: doStep at t={t:.9g} s: the FMU asks to terminate "
-                                   f"the simulation (at t={self._last.value:.9g} s): {self.log.last(seq)}")
-            label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
-            raise FMUStepError(f"{self.name}: doStep at t={t:.9g} s returned {label}: "
-                               f"{self.log.last(seq)}")
+                raise self.terminated(t, seq)
+            raise self.step_failed(t, status, seq)
+
+    def terminated(self, t: float, seq: int) -> FMUStepError:
+        """doStep at t set terminateSimulation (with an OK or WARNING status)."""
+        return FMUStepError(f"{self.name}: doStep at t={t:.9g} s: the FMU asks to terminate "
+                            f"the simulation (at t={self._last.value:.9g} s): {self.log.last(seq)}")

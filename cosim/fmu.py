@@ -30,6 +30,11 @@ from .fmi_types import REAL, PortGroup, PortSpec, TypedPort, check_value
 from .units import UnitDef, fmu_units
 
 _LABELS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+def status_label(status: int) -> str:
+    """An FMI status by name (FMI 2 and 3 number them alike up to FATAL)."""
+    return _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
 FMI2_OK, FMI2_WARNING = 0, 1
 
 
@@ -83,7 +88,7 @@ class MessageLog:
 
     @classmethod
     def _store(cls, target: "MessageLog | None", status: int, message) -> None:
-        label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
+        label = status_label(status)
         cls.seq += 1
         MessageLog.seq_cell.value = cls.seq
         text = message.decode(errors="replace") if isinstance(message, bytes) else str(message)
@@ -233,6 +238,17 @@ class FMUBase:
     def step_error(self, what: str, seq: int | None) -> "FMUStepError":
         said = self.log.last(seq) if seq is not None else ""
         return FMUStepError(f"{self.name}: {what}" + (f": {said}" if said else ""))
+
+    # The failures of the stepping calls, worded once: the Python loop raises them, and
+    # cosim.ckernel decodes the compiled loop's failures into the same errors.
+    def step_failed(self, t: float, status: int, seq: int) -> "FMUStepError":
+        """doStep at t returned `status` (worse than a warning)."""
+        return FMUStepError(f"{self.name}: doStep at t={t:.9g} s returned {status_label(status)}: "
+                            f"{self.log.last(seq)}")
+
+    def real_call_failed(self, what: str, seq: int) -> "FMUStepError":
+        """getReal / setReal of a plain Real port failed."""
+        return FMUStepError(f"{self.name}: {what}Real failed: {self.log.last(seq)}")
 
     def port_specs(self) -> dict[str, PortSpec]:
         raise NotImplementedError
@@ -446,9 +462,7 @@ class FMUInstance(FMUBase):
         seq = MessageLog.seq
         status = self._do_step(self._comp, t, h, 1)
         if status > FMI2_WARNING:
-            label = _LABELS[status] if 0 <= status < len(_LABELS) else str(status)
-            raise FMUStepError(f"{self.name}: doStep at t={t:.9g} s returned {label}: "
-                               f"{self.log.last(seq)}")
+            raise self.step_failed(t, status, seq)
 
     def close(self) -> None:
         if not self._closed:
@@ -480,7 +494,7 @@ class RealPort:
             seq = MessageLog.seq
             status = self.fmu._get_real(self.fmu._comp, self.vrs, self.n, self.buf)
             if status > FMI2_WARNING:
-                raise FMUStepError(f"{self.fmu.name}: getReal failed: {self.fmu.log.last(seq)}")
+                raise self.fmu.real_call_failed("get", seq)
         return self.values
 
     def set(self) -> None:
@@ -488,4 +502,4 @@ class RealPort:
             seq = MessageLog.seq
             status = self.fmu._set_real(self.fmu._comp, self.vrs, self.n, self.buf)
             if status > FMI2_WARNING:
-                raise FMUStepError(f"{self.fmu.name}: setReal failed: {self.fmu.log.last(seq)}")
+                raise self.fmu.real_call_failed("set", seq)

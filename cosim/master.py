@@ -271,7 +271,7 @@ class Master:
             ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc.seed))
             ctrl.open_results(recorder)  # tables must exist before the file goes SWMR
             hb[HB_WHAT] = HB_OTHER
-        signals = self._signals(n_steps, h)
+        signals = self._signals(recorder, n_steps, h, every)
         for idx, samples in signals:
             self.bus[idx] = samples[0]
         self._initialise(hb)
@@ -435,12 +435,17 @@ class Master:
             attrs["master_loop_reason"] = self.loop_reason
         return loop
 
-    def _signals(self, n_steps: int, h: float) -> list[tuple[int, np.ndarray]]:
-        """(bus index, value at each communication point) of every input signal."""
-        from .signals import sample_inputs
+    def _signals(self, recorder: Recorder, n_steps: int, h: float,
+                 every: int) -> list[tuple[int, np.ndarray]]:
+        """(bus index, value at each communication point) of every input signal; the
+        values at the trace times go to the run file's /signals (before it goes SWMR)."""
+        from .signals import record_inputs, sample_inputs
 
+        inputs = self.sc.plant.inputs
         t = np.arange(n_steps + 1) * h
-        samples = sample_inputs(self.sc.plant.inputs, t, self.sc.seed, self.loaded.base_dir)
+        samples = sample_inputs(inputs, t, self.sc.seed, self.loaded.base_dir)
+        record_inputs(recorder.file, inputs, {ch: v[::every] for ch, v in samples.items()},
+                      t[::every], {ch: self.unit_of(ch) for ch in samples})
         return [(self.index[ch], values) for ch, values in samples.items()]
 
     def _initialise(self, hb) -> None:

@@ -331,7 +331,16 @@ class MEInstance(FMUBase):
 
     def _check(self, status: int, what: str, seq: int) -> None:
         if status > 1:
-            raise FMUStepError(f"{self.name}: {what} at t={self.time:.9g} s failed: {self.log.last(seq)}")
+            raise self.call_failed(what, seq)
+
+    def call_failed(self, what: str, seq: int) -> FMUStepError:
+        """An ME call (`what`) at the current time failed."""
+        return FMUStepError(f"{self.name}: {what} at t={self.time:.9g} s failed: {self.log.last(seq)}")
+
+    def non_finite_state(self, t: float) -> FMUStepError:
+        """A fixed step to t left a state NaN or infinite."""
+        return FMUStepError(f"{self.name}: {self.solver.method} step to t={t:.9g} s gave a "
+                            f"non-finite state")
 
     def get_x(self) -> None:
         if self.nx:
@@ -352,7 +361,7 @@ class MEInstance(FMUBase):
         try:
             return fn(*args)
         except Exception:
-            raise FMUStepError(f"{self.name}: {what} at t={self.time:.9g} s failed: {self.log.last(seq)}") from None
+            raise self.call_failed(what, seq) from None
 
     # -- initialisation ---------------------------------------------------------------
     def initialise(self, start_time: float = 0.0) -> None:
@@ -513,8 +522,7 @@ class MEInstance(FMUBase):
                 x_new = x + dt * k1
             t1 = t_end if t_end - (t0 + dt) <= tol else t0 + dt
             if not np.all(np.isfinite(x_new[: self.nx])):
-                raise FMUStepError(f"{self.name}: {self.solver.method} step to t={t1:.9g} s gave a "
-                                   f"non-finite state")
+                raise self.non_finite_state(t1)
             x[:] = x_new
             self._set_state(t1, self._px)
             step_event = self._completed_step()

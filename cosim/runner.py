@@ -31,7 +31,6 @@ from .plugins import (
 )
 from .recorder import OutputError, Recorder, write_json_atomic
 from .scenario import Loaded, ScenarioError, parse_scenario
-from .signals import record_inputs
 from .stopping import SignalTrap
 
 PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic",
@@ -202,7 +201,6 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                     "controller_type": sc.controller.type,
                 })
                 beats = recorder.table("beats", [("start_s", "s"), ("mean", "mmHg"), ("amp", "mmHg")])
-                _record_signals(recorder, loaded, master)
                 counters = master.run(recorder, progress, np.random.default_rng(sc.seed),
                                       signals.flag, hb)
                 status = "complete"
@@ -260,15 +258,6 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
     if status != "complete":
         raise RunFailed(f"{sc.name}: {status}: {error}", status, summary)
     return summary
-
-
-def _record_signals(recorder: Recorder, loaded: Loaded, master: Master) -> None:
-    """The input signals at the trace times (before start: SWMR adds no datasets)."""
-    sc = loaded.scenario
-    h, every = sc.plant.communication_step, sc.output.record_every
-    t = np.arange(0, int(round(sc.duration / h)) + 1, every) * h
-    units = {ch: master.unit_of(ch) for ch in sc.plant.inputs}
-    record_inputs(recorder.file, sc.plant.inputs, t, sc.seed, loaded.base_dir, units)
 
 
 def _finish(recorder: Recorder, status: str, error, loaded: Loaded, controller, beats,

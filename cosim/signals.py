@@ -207,13 +207,13 @@ def sample_inputs(inputs: dict, t: np.ndarray, seed: int,
             if isinstance(spec, Signal)}
 
 
-def record_inputs(file, inputs: dict, t: np.ndarray, seed: int, base_dir: Path,
+def record_inputs(file, inputs: dict, samples: dict[str, np.ndarray], t: np.ndarray,
                   units: dict[str, str]) -> None:
-    """The sampled signals as /signals/<channel> beside /signals/time, each with its spec
-    (JSON) and unit: the profile a run was driven by, read back without the scenario."""
+    """The sampled signals (`samples`, at times t) as /signals/<channel> beside
+    /signals/time, each with its spec (JSON, from `inputs`) and unit: the profile a run
+    was driven by, read back without the scenario."""
     import json
 
-    samples = sample_inputs(inputs, t, seed, base_dir)
     if not samples:
         return
     group = file.require_group("signals")

@@ -439,13 +439,12 @@ class ContextualUCBPlugin(EpisodicLearnerPlugin):
         if options.schedule:
             ctx.roles.require("heart_rate", "learning.schedule")
 
-    def attach(self, controller: Controller, options: ContextualLearningOptions,
-               ctx: RunContext) -> Controller:
+    def wrap(self, controller: Controller, options: ContextualLearningOptions, ctx: RunContext,
+             make_learner) -> Controller:
         if not options.schedule:
-            return super().attach(controller, options, ctx)
-        plain = super().attach(controller, options, ctx)  # the same checks
+            return super().wrap(controller, options, ctx, make_learner)
         return ScheduledLearningController(
-            controller, options, plain.make_learner, ctx.roles.require("icp", "learning"),
+            controller, options, make_learner, ctx.roles.require("icp", "learning"),
             ctx.roles.require("heart_rate", "learning.schedule"), say=ctx.say)
 
     def make_learner(self, options: ContextualLearningOptions, seed: int) -> Learner:

@@ -90,7 +90,12 @@ class EpisodicLearnerPlugin(LearnerPlugin):
         if not all(hasattr(controller, a) for a in ("request_shape", "on_period")):
             raise ValueError("learning: needs a controller that supports learning (offset_free_mpc)")
         _check_position(options, ctx, controller.shape.baseline_mm)
-        return LearningController(controller, options, lambda: self.make_learner(options, ctx.seed),
+        return self.wrap(controller, options, ctx, lambda: self.make_learner(options, ctx.seed))
+
+    def wrap(self, controller: Controller, options: LearningOptions, ctx: RunContext,
+             make_learner) -> Controller:
+        """The loop around the (checked) controller: Algorithm 1; a plug-in may use another."""
+        return LearningController(controller, options, make_learner,
                                   ctx.roles.require("icp", "learning"), say=ctx.say)
 
 

@@ -135,7 +135,6 @@ def evaluation_entries(rows: EvaluationRow, stages: Sequence[dict]) -> list[dict
 class _Pass:
     kind: int
     stage: Stage
-    theta: list[float] | None  # None: parked (baseline) or recommended per beat
     settle: int = 0
     t0: float = NAN  # scoring started (the ramp's clock)
     scored: int = 0
@@ -155,7 +154,6 @@ class ScheduledLearningController(LearningController):
     def reset(self, ctx) -> None:
         super().reset(ctx)
         self.si = -1
-        self.passes: list[_Pass] = []
         self.pass_: _Pass | None = None
         self.rows = EvaluationRow(*([] for _ in columns(EvaluationRow)))
         self.theta_first: list[float] | None = None
@@ -207,7 +205,7 @@ class ScheduledLearningController(LearningController):
         self._start_pass(0, None)
 
     def _start_pass(self, kind: int, theta: list[float] | None) -> None:
-        self.pass_ = _Pass(kind, self.stages[self.si], theta)
+        self.pass_ = _Pass(kind, self.stages[self.si])
         self._slew_from, self._slew_t0 = self.rate, None  # towards the pass's start rate
         self.phase = "pass"
         shape = replace(self.base_shape, magnitude_mm=0.0) if kind == 0 else \

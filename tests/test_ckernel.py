@@ -10,7 +10,6 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +23,7 @@ from cosim.runner import RunFailed, run_scenario
 from cosim.scenario import load_scenario, load_scenario_text, parse_scenario
 from cosim.supervisor import run_supervised
 from fault_fmus import build_faulty_fmu, faulty_scenario
+from wbtest_scenarios import si_plant
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from same_traces import compare  # noqa: E402
@@ -61,24 +61,6 @@ def si(tmp_path_factory):
     out["me_no_events"] = c_fmus.build(c_fmus.SI_PHANTOM, work, 2, ("me",), name="NoEvents", xml_edit=lambda x:
                                        x.replace('numberOfEventIndicators="1"', 'numberOfEventIndicators="0"'))
     return out
-
-
-def si_plant(fmu, name: str, extra: str = "", duration: float = 2.0, controller: str = "none"):
-    text = textwrap.dedent(f"""\
-        name: {name}
-        duration: {duration}
-        seed: 1
-        roles: {{icp: Brain.p_icp, ecg: Brain.ecg_V, balloon_volume: Balloon.volume}}
-        plant:
-          communication_step: 0.001
-          fmus:
-            Balloon: {{path: builtin:Balloon}}
-            Brain: {{path: {fmu.name}{extra}}}
-          connections: [Brain.p_icp -> Balloon.icp, Balloon.volume -> Brain.v_balloon]
-          inputs: {{Balloon.position: 0.63, Brain.heart_rate: 1.0}}
-        controller: {{type: {controller}}}
-        """)
-    return load_scenario_text(text, f"{name}.yaml", fmu.parent)
 
 
 # ------------------------------------------------------------------ bit identity

@@ -23,6 +23,7 @@ from cosim.me import MEInstance
 from cosim.recorder import open_run
 from cosim.runner import run_scenario
 from cosim.scenario import ScenarioError, load_scenario_text
+from wbtest_scenarios import si_plant
 
 STOP = 2.0
 H = 0.001
@@ -195,19 +196,8 @@ def test_fmi3_cs_and_fmi2_me_of_the_same_phantom_agree_in_co_simulation(fmus, fm
     means = {}
     for label, fmu, extra in (("cs3", fmus[("phantom", 3)], ""),
                               ("me2", fmus[("phantom", 2)], ", interface: me")):
-        text = textwrap.dedent(f"""\
-            name: agree_{label}
-            duration: 10.0
-            roles: {{icp: Brain.p_icp, ecg: Brain.ecg_V, balloon_volume: Balloon.volume}}
-            plant:
-              communication_step: 0.001
-              fmus:
-                Balloon: {{path: builtin:Balloon}}
-                Brain: {{path: {fmu}{extra}}}
-              connections: [Brain.p_icp -> Balloon.icp, Balloon.volume -> Brain.v_balloon]
-              inputs: {{Balloon.position: 0.9, Brain.heart_rate: 1.0}}
-            """)
-        s, tr = run_traces(load_scenario_text(text, f"{label}.yaml", tmp_path), tmp_path)
+        s, tr = run_traces(si_plant(fmu, f"agree_{label}", extra, duration=10.0, position=0.9, seed=0),
+                           tmp_path)
         means[label] = (s["icp"]["mean_mmHg"], s["icp"]["beat_amp_mmHg"], tr)
     (m_cs, a_cs, tr_cs), (m_me, a_me, tr_me) = means["cs3"], means["me2"]
     assert abs(m_cs - m_me) < 0.05 and abs(a_cs - a_me) < 0.05

@@ -62,3 +62,24 @@ def write(template: str, path: Path, **kw) -> Path:
     extra = kw.pop("extra", "")
     path.write_text(template.format(**kw) + textwrap.dedent(extra))
     return path
+
+
+def si_plant(fmu: Path, name: str, extra: str = "", duration: float = 2.0, controller: str = "none",
+             position: float = 0.63, seed: int = 1) -> Loaded:
+    """The tests' SI phantom (tests/c_fmus.py SI_PHANTOM, `extra`: more of its FMU entry,
+    e.g. ", interface: me") coupled to the built-in balloon at 1 ms, heart rate 1 Hz."""
+    text = textwrap.dedent(f"""\
+        name: {name}
+        duration: {duration}
+        seed: {seed}
+        roles: {{icp: Brain.p_icp, ecg: Brain.ecg_V, balloon_volume: Balloon.volume}}
+        plant:
+          communication_step: 0.001
+          fmus:
+            Balloon: {{path: builtin:Balloon}}
+            Brain: {{path: {fmu.name}{extra}}}
+          connections: [Brain.p_icp -> Balloon.icp, Balloon.volume -> Brain.v_balloon]
+          inputs: {{Balloon.position: {position}, Brain.heart_rate: 1.0}}
+        controller: {{type: {controller}}}
+        """)
+    return load_scenario_text(text, f"{name}.yaml", fmu.parent)
