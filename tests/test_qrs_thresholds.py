@@ -195,17 +195,22 @@ def test_rr_is_the_median_of_interpolated_crossing_intervals():
     assert det3.rr_s == pytest.approx(median(iv[-3:]), rel=1e-9)
 
 
+def _ramped_rate(rr: np.ndarray):
+    """An ECG with the given RR intervals through a detector: (x, detector, hit indices, intervals)."""
+    beats = 0.5 + np.concatenate(([0.0], np.cumsum(rr)))
+    x = ecg(beats, beats[-1] + 0.5)
+    det = QRSDetector(fs=FS, learn_s=2.5)
+    tr = run(det, x)
+    hits = np.flatnonzero(tr["hit"])
+    return x, det, hits, _intervals(integrated(x), tr, hits)
+
+
 def test_rr_trend_is_a_theil_sen_line_extrapolated_one_beat():
     from scipy.stats import theilslopes  # here: scipy.stats takes a second to import
 
     rr = np.linspace(1.1, 0.6, 16)  # a rate that rises steadily
-    beats = 0.5 + np.concatenate(([0.0], np.cumsum(rr)))
-    x = ecg(beats, beats[-1] + 0.5)
-    y = integrated(x)
-    det = QRSDetector(fs=FS, learn_s=2.5)
-    tr = run(det, x)
-    hits = np.flatnonzero(tr["hit"])
-    iv = _intervals(y, tr, hits)[-8:]
+    x, det, hits, iv = _ramped_rate(rr)
+    iv = iv[-8:]
     slope, intercept, _, _ = theilslopes(iv, np.arange(iv.size), method="joint")
     assert det.rr_s == pytest.approx(intercept + slope * iv.size, rel=1e-9)
     assert det.rr_s < median(iv) - 0.05  # the median lags the rising rate
@@ -224,13 +229,7 @@ def test_rr_trend_of_a_slowing_rate_and_before_four_intervals():
     from scipy.stats import theilslopes
 
     rr = np.linspace(0.6, 1.0, 12)  # a rate that falls steadily
-    beats = 0.5 + np.concatenate(([0.0], np.cumsum(rr)))
-    x = ecg(beats, beats[-1] + 0.5)
-    y = integrated(x)
-    det = QRSDetector(fs=FS, learn_s=2.5)
-    tr = run(det, x)
-    hits = np.flatnonzero(tr["hit"])
-    iv = _intervals(y, tr, hits)
+    x, det, hits, iv = _ramped_rate(rr)
     slope, intercept, _, _ = theilslopes(iv[-8:], np.arange(8), method="joint")
     assert det.rr_s == pytest.approx(intercept + slope * 8, rel=1e-9)
     # two and three intervals (fewer than four): the median, no trend yet
