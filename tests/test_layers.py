@@ -161,14 +161,22 @@ def test_the_wheel_installs_one_top_level_package_beside_python_control(tmp_path
     names = zipfile.ZipFile(wheel).namelist()
     assert {n.split("/")[0] for n in names} == {"icpwb", wheel.name.split("-py3")[0] + ".dist-info"}
     assert "icpwb/cosim/step/c/kernel.c" in names and "icpwb/models_fmu/modelica/Phantom.mo" in names
+    shipped = {f"icpwb/scenarios/{p.relative_to(ROOT / 'scenarios').as_posix()}"
+               for p in (ROOT / "scenarios").rglob("*") if p.suffix in (".yaml", ".json", ".csv")}
+    assert shipped and shipped <= set(names), sorted(shipped - set(names))
     site = tmp_path / "site"
     inst = subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target",
                            str(site), str(wheel)], capture_output=True, text=True, timeout=600, env=env)
     assert inst.returncode == 0, inst.stderr[-2000:]
     code = ("import control, icpwb.control.tracking, icpwb.cosim.cli\n"
+            "from icpwb.cosim.config.scenario import DEFAULT_SCENARIO, load_scenario\n"
             "assert control.tf(1, [1, 2]).den[0][0].tolist() == [1.0, 2.0]\n"
-            "print(icpwb.control.tracking.__file__)")
+            "print(icpwb.control.tracking.__file__)\n"
+            "print(load_scenario(DEFAULT_SCENARIO).output_root())")
     out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True,
                          timeout=120, env=dict(env, PYTHONPATH=str(site)))
     assert out.returncode == 0, out.stderr
-    assert out.stdout.strip().startswith(str(site / "icpwb" / "control"))
+    module_file, output_root = out.stdout.split()
+    assert module_file.startswith(str(site / "icpwb" / "control"))
+    # the built-in scenarios come with the wheel; their runs go to ./runs, not into site-packages
+    assert output_root == str((tmp_path / "runs").resolve())

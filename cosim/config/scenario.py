@@ -584,6 +584,16 @@ class Loaded:
     def roles(self) -> Roles:
         return Roles(dict(self.scenario.roles))
 
+    def output_root(self, override: str | Path | None = None) -> Path:
+        """The folder that holds this run's folder: `override`, else output.dir against the
+        scenario's folder; for a built-in scenario of an installed package, ./runs in the
+        working directory (site-packages is no place for run files)."""
+        if override:
+            return Path(override).resolve()
+        if not SCENARIOS_IN_CHECKOUT and self.base_dir.resolve().is_relative_to(SCENARIO_DIR):
+            return (Path.cwd() / "runs").resolve()
+        return (self.base_dir / self.scenario.output.dir).resolve()
+
     def context(self, say=None) -> RunContext:
         """What plug-ins are told about this run (`say`: where progress lines go)."""
         sc = self.scenario
@@ -716,6 +726,9 @@ def _assign(raw: dict, dotted: str, value: Any, source: str) -> None:
     raise ScenarioError(f"{source}: sweep.{dotted}: '{'.'.join(parts[:i + 1])}' is not a mapping")
 
 
+# the same expression finds scenarios/ in a checkout (beside cosim/) and in an installed wheel
+# (icpwb/scenarios beside icpwb/cosim)
 SCENARIO_DIR = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS_IN_CHECKOUT = (SCENARIO_DIR.parent / "pyproject.toml").is_file()
 PLANT_ONLY = SCENARIO_DIR / "plant_only.yaml"
 DEFAULT_SCENARIO = SCENARIO_DIR / "modulation_90bpm.yaml"  # the workbench's main job

@@ -76,7 +76,7 @@ def plan(paths: list[Path], out_dir: Path | None) -> list[RunItem]:
             if name in seen:
                 raise ValueError(f"run name '{name}' comes from both {seen[name]} and {path}")
             seen[name] = str(path)
-            out = Path(out_dir) if out_dir else run.base_dir / run.scenario.output.dir
+            out = run.output_root(out_dir)
             items.append(RunItem(name, str(path), run.raw, str(run.base_dir), str(out), run.source,
                                  float(run.scenario.duration), dict(run.sweep)))
     return items

@@ -189,7 +189,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
     """
     sc = loaded.scenario
     checked = checked if checked is not None else preflight(loaded)
-    out_dir = (Path(out_dir) if out_dir is not None else loaded.base_dir / sc.output.dir).resolve()
+    out_dir = loaded.output_root(out_dir)
     run_dir = out_dir / sc.name
     run_dir.mkdir(parents=True, exist_ok=True)
     h5_path, summary_path = run_dir / "run.h5", run_dir / "summary.json"

@@ -456,7 +456,7 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
     for warning in checked.warnings:
         print(f"icpwb: warning: {sc.name}: {warning}", file=sys.stderr, flush=True)
     limits = Limits(watchdog_default(loaded, watchdog_s), grace_s)
-    root = (Path(out_dir) if out_dir is not None else loaded.base_dir / sc.output.dir).resolve()
+    root = loaded.output_root(out_dir)
     run_dir = root / sc.name
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "summary.json").unlink(missing_ok=True)  # what is there afterwards is from this run
