@@ -144,6 +144,8 @@ def print_summary(s: dict, by: Iterable = (), verbose: bool = False) -> None:
     if timing.get("n"):
         print(f"  controller tick: p50 {timing['p50']:.1f} us, p99 {timing['p99']:.1f} us, "
               f"max {timing['max']:.1f} us")
+    if _pacing_line(s):
+        print(f"  {_pacing_line(s)}")
     for plugin in by:
         hook = getattr(plugin, "summary_lines", None)
         try:  # a plug-in's bug must not turn a complete run into a failed command
@@ -166,6 +168,17 @@ def print_summary(s: dict, by: Iterable = (), verbose: bool = False) -> None:
     print(f"  run file: {s.get('run_file')}")
 
 
+def _pacing_line(s: dict) -> str | None:
+    """The real-time pacing line of a summary (None for an unpaced run)."""
+    late = (s.get("controller") or {}).get("lateness_us") or {}
+    if not late.get("n"):
+        return None
+    paced = (s.get("pacing") or {}).get("paced_wall_s")
+    return (f"real-time pacing: tick lateness p50 {late['p50']:.0f} us, p99 {late['p99']:.0f} us, "
+            f"max {late['max']:.0f} us, {late['overruns']} overruns of {late['n']} ticks"
+            + (f"; paced {paced:.3f} s wall" if paced is not None else ""))
+
+
 def _run_progress(args: argparse.Namespace, total: float, desc: str):
     """(close, update) of a progress bar over simulated time; nothing with -q."""
     if args.quiet:
@@ -175,7 +188,7 @@ def _run_progress(args: argparse.Namespace, total: float, desc: str):
 
 
 def cmd_run(args) -> int:
-    from icpwb.cosim.run.runner import RunFailed, with_seed
+    from icpwb.cosim.run.runner import RunFailed, with_overrides, with_seed
     from icpwb.cosim.run.supervisor import run_supervised
 
     if args.no_python:  # the environment carries it into the run's own process
@@ -183,7 +196,7 @@ def cmd_run(args) -> int:
     loaded = load_scenario(args.scenario or DEFAULT_SCENARIO)
     if loaded.sweep_points > 1:  # counted, not expanded: a huge sweep is refused at once
         raise ScenarioError(f"{loaded.source}: has a sweep of {loaded.sweep_points} runs; use 'icpwb batch'")
-    loaded = with_seed(loaded.expand()[0][1], args.seed)
+    loaded = with_overrides(with_seed(loaded.expand()[0][1], args.seed), _run_overrides(args))
     sections = loaded.sections
     by = [p for p in (sections.controller, sections.learner) if p is not None]
     close, update = _run_progress(args, loaded.scenario.duration, loaded.scenario.name)
@@ -203,6 +216,16 @@ def cmd_run(args) -> int:
     if error is not None:
         print(f"icpwb: error: {error}", file=sys.stderr)
     return code
+
+
+def _run_overrides(args: argparse.Namespace) -> dict:
+    """Scenario fields `icpwb run` options set: --duration, --realtime."""
+    out: dict = {}
+    if args.duration is not None:
+        out["duration"] = args.duration
+    if args.realtime:
+        out["plant.pacing"] = "realtime"
+    return out
 
 
 def cmd_batch(args) -> int:
@@ -331,6 +354,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?", help=f"scenario YAML (default: {DEFAULT_SCENARIO_NAME})")
     run.add_argument("--out", help="output folder (default: the scenario's output.dir)")
     run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--duration", type=float, help="override the scenario's duration [s]")
+    run.add_argument("--realtime", action="store_true",
+                     help="pace the run to the wall clock (plant.pacing: realtime)")
     run.add_argument("--no-python", action="store_true",
                      help="refuse a scenario that names Python code (controller type: python), "
                           "for scenario folders you do not trust (as ICPWB_NO_PYTHON=1)")

@@ -168,6 +168,12 @@ class PlantSpec(Strict):
                                "controller tick may take before the run is ended")
     master: Literal["auto", "compiled", "python"] | None = Field(
         None, description="stepping loop (icpwb.cosim.step.ckernel); default: $ICPWB_MASTER, else auto")
+    pacing: Literal["none", "realtime"] = Field(
+        "none", description="realtime: each controller tick waits for its wall-clock deadline "
+                            "(icpwb.cosim.step.pacing); none: as fast as the machine runs")
+    max_lateness_ms: Number | None = Field(
+        None, gt=0.0, description="realtime pacing: a tick starting this many ms after its "
+                                  "deadline fails the run (default: no limit)")
 
     @field_validator("fmus")
     @classmethod

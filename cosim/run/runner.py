@@ -62,10 +62,23 @@ def git_revision() -> str:
 
 
 def with_seed(loaded: Loaded, seed: int | None) -> Loaded:
-    if seed is None:
+    return loaded if seed is None else with_overrides(loaded, {"seed": seed})
+
+
+def with_overrides(loaded: Loaded, values: dict[str, object]) -> Loaded:
+    """The scenario with dotted keys set ('duration', 'plant.pacing', ...) and validated
+    again (a bad value: a ScenarioError naming the field); the run file records the
+    scenario as run."""
+    if not values:
         return loaded
     raw = dict(loaded.raw)
-    raw["seed"] = seed
+    for key, value in values.items():
+        *parents, last = key.split(".")
+        node = raw
+        for part in parents:
+            child = node.get(part)
+            node[part] = node = dict(child) if isinstance(child, dict) else {}
+        node[last] = value
     out = parse_scenario(raw, loaded.source, loaded.base_dir)
     out.sweep = dict(loaded.sweep)
     return out
@@ -241,7 +254,8 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                 hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 2.0
                 if recorder is not None:
                     results = _finish(recorder, status, error, loaded, controller, beats,
-                                      time.perf_counter() - wall0, _stop_fields(counters))
+                                      time.perf_counter() - wall0,
+                                      _stop_fields(counters) | _pacing_fields(master))
                     if recorder.partial_error and status == "complete":
                         status, error = "failed", recorder.partial_error
                 if master is not None:
@@ -271,6 +285,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
         if slow:
             summary["controller_timing_us"]["over_period"] = True
             summary.setdefault("warnings", []).append(slow)
+    summary |= _pacing_blocks(_pacing_fields(master), summary)
     summary = write_summary(summary_path, summary)
     if status != "complete":
         raise RunFailed(f"{sc.name}: {status}: {error}", status, summary)
@@ -282,6 +297,29 @@ def _stop_fields(counters: dict) -> dict:
     then which FMU and what it said), for summary.json and /run_end."""
     keys = ("stop_reason", "stop_time_s", "stopped_by", "stop_message")
     return {k: counters[k] for k in keys if k in counters}
+
+
+def _pacing_fields(master: Master | None) -> dict:
+    """{"pacing": mode, period, limit, the ticks' lateness and the paced wall time} of a
+    run under real-time pacing (also a failed one), else {}."""
+    pacer = master.pacer if master is not None else None
+    if pacer is None:
+        return {}
+    sc = master.sc
+    return {"pacing": {"mode": sc.plant.pacing, "period_s": pacer.period_ns / 1e9,
+                       "max_lateness_ms": sc.plant.max_lateness_ms, **pacer.summary()}}
+
+
+def _pacing_blocks(fields: dict, summary: dict) -> dict:
+    """summary.json's `pacing` block and `controller.lateness_us` (p50, p99, max, n,
+    overruns) from `_pacing_fields`."""
+    if not fields:
+        return {}
+    pacing = dict(fields["pacing"])
+    late = {k: pacing.pop(k) for k in ("p50", "p99", "max", "n", "overruns")}
+    controller = summary.get("controller")
+    controller = dict(controller) if isinstance(controller, dict) else {}
+    return {"pacing": pacing, "controller": controller | {"lateness_us": late}}
 
 
 def _finish(recorder: Recorder, status: str, error, loaded: Loaded, controller, beats,

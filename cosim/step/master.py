@@ -49,6 +49,7 @@ from icpwb.cosim.plugins import Controller, ControllerContext, ControllerError, 
 from icpwb.cosim.results.recorder import Recorder
 from icpwb.cosim.config.scenario import Loaded, ScenarioError, split_channel
 from . import ckernel
+from .pacing import Pacer
 from .stepper import (HB_CONTROLLER, HB_OTHER, HB_PHASE, HB_STEPS, HB_TIME, HB_WHAT, PythonStepper,
                       Stepper, TraceRows)
 
@@ -91,6 +92,7 @@ class Master:
         self.loaded = loaded
         self.sc = sc = loaded.scenario
         self.controller = as_controller(controller, "the controller") if controller is not None else None
+        self.pacer: Pacer | None = None  # set by run() under plant.pacing: realtime
         self.units: list[FMUBase] = []
         if paths is None:
             from icpwb.cosim.config.plant import fmu_paths  # builds built-in FMUs when needed
@@ -289,6 +291,7 @@ class Master:
             ctrl.open_results(recorder)  # tables must exist before the file goes SWMR
             hb[HB_WHAT] = HB_OTHER
         signals = self._signals(recorder, n_steps, h, every)
+        pacer = self.pacer = self._pacer(recorder, h)
         for idx, samples in signals:
             self.bus[idx] = samples[0]
         self._initialise(hb)
@@ -369,12 +372,16 @@ class Master:
         stop_reason, terminated = "duration", None
         try:
             while k < n_steps:
+                if pacer is not None:
+                    pacer.wait(k, h)
                 if not events(k):
                     stop_reason = "controller_finished"
                     break
                 end = min(n_steps, (k // poll + 1) * poll)
                 if ctl_stream is not None:
                     end = min(end, (k // ticks + 1) * ticks)
+                if pacer is not None:
+                    end = min(end, pacer.next_tick(k))
                 if progress is not None:
                     end = min(end, (k // progress_every + 1) * progress_every)
                 k, full = stepper.run(k, end)
@@ -391,6 +398,8 @@ class Master:
                 recorder.file.flush()
         except FMUStepError as exc:
             raise self._blame(exc, int(hb[HB_WHAT]), stepper.k_done * h) from None
+        if pacer is not None:
+            pacer.finish(k)
         hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 2.0
         bad = self.non_finite()
         if bad is not None:
@@ -403,6 +412,26 @@ class Master:
         if self.loop_reason:
             out["master_loop_reason"] = self.loop_reason
         return out
+
+    def _pacer(self, recorder: Recorder, h: float) -> Pacer | None:
+        """The run's wall-clock pacing (None under plant.pacing: none): a tick every
+        controller.period of wall time, each tick's lateness in the /pacing stream."""
+        plant, period = self.sc.plant, self.sc.controller.period
+        if plant.pacing != "realtime":
+            return None
+        recorder.file.require_group("pacing")
+        rows = max(1, int(round(self.sc.output.flush_every / period)))
+        stream = recorder.stream("pacing", [("time", "s"), ("lateness_us", "us"), ("overrun", "1")],
+                                 rows)
+
+        def record(t: float, late_us: float, overrun: bool) -> None:
+            row = stream.row()
+            row[0], row[1], row[2] = t, late_us, overrun
+            if stream.commit():
+                stream.write()
+
+        ticks = max(1, int(round(period / h)))  # without a controller, period may be under h
+        return Pacer(ticks * h, ticks, plant.max_lateness_ms, record)
 
     def _finish_terminated_step(self, exc: FMUTerminated, k: int, h: float, hb) -> int:
         """FMU `exc.unit` asked to terminate in step k: its outputs are read, the FMUs after
