@@ -292,6 +292,18 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_watch(args) -> int:
+    """`icpwb watch RUN.h5`: ICP, position and reference of a run, refreshed once a second."""
+    from icpwb.cosim.results.watch import title_of, watch
+
+    frame = watch(Path(args.run), Path(args.out) if args.out else None, once=args.once,
+                  window_s=args.window, say=None if args.quiet or args.once else _message(args))
+    print(title_of(frame).replace("\n", "; "))
+    if args.out:
+        print(args.out)
+    return 0
+
+
 def cmd_fmu_build(args) -> int:
     """A user's Modelica file through the FMU cache (copied to --out when given), or the
     built-in catalogue exported into --out (default ./fmus); the FMUs' paths on stdout."""
@@ -344,6 +356,18 @@ def cmd_export_ssp(args) -> int:
     return 0
 
 
+def _add_watch_parser(sub) -> None:
+    w = sub.add_parser("watch", help="a live plot of a run file (ICP, position, reference), "
+                                     "refreshed once a second")
+    w.add_argument("run", metavar="RUN.h5", help="a run file, running, finished or failed")
+    w.add_argument("--out", metavar="PNG", help="write the figure to this PNG at each refresh "
+                                                 "instead of opening a window")
+    w.add_argument("--once", action="store_true", help="one snapshot (with --out), then return")
+    w.add_argument("--window", type=float, default=10.0,
+                   help="seconds of simulated time shown, the latest (0: the whole run; default 10)")
+    w.set_defaults(func=cmd_watch)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="icpwb", description="ICP waveform workbench")
     p.add_argument("--version", action="version", version=f"icpwb {__version__}")
@@ -383,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "or <batch folder>/report)")
     rep.set_defaults(func=cmd_report)
 
+    _add_watch_parser(sub)
     fmu = sub.add_parser("fmu", help="build or check FMUs").add_subparsers(
         dest="fmu_cmd", required=True, metavar="COMMAND")
     b = fmu.add_parser("build", help="compile a Modelica file, or the built-in models, into "
