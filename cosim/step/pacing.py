@@ -70,10 +70,12 @@ class Pacer:
         if k % self.ticks:
             return
         i = k // self.ticks
-        if self.start_ns is None:
-            self.start_ns = self.clock() - i * self.period_ns
-        deadline = self.start_ns + i * self.period_ns
-        now, overrun = self._until(deadline)
+        if self.start_ns is None:  # the first tick sets the clock: on time by definition
+            now, overrun = self.clock(), False
+            self.start_ns = deadline = now - i * self.period_ns
+        else:
+            deadline = self.start_ns + i * self.period_ns
+            now, overrun = self._until(deadline)
         late = (now - deadline) / 1e3
         self.late_us.append(late)
         self.overruns += overrun
