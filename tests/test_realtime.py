@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -21,7 +22,7 @@ import pytest
 
 from icpwb.cosim.cli import main
 from icpwb.cosim.results.recorder import run_info
-from icpwb.cosim.results.watch import read_frame, title_of
+from icpwb.cosim.results.watch import Frame, read_frame, title_of, watch
 from icpwb.cosim.run.runner import RunFailed, run_scenario, with_overrides
 from icpwb.cosim.step.pacing import LateTick, Pacer
 from wbtest_controllers import Hold
@@ -205,6 +206,13 @@ def test_watch_follows_a_file_a_child_process_is_writing(fmu_dir, tmp_path):
             time.sleep(0.2)
         assert frame is not None and frame.status == "running", child.stderr.read() if child.poll() else ""
         assert 0 < frame.t_end < 5.0 and frame.icp is not None and frame.icp[1].size > 0
+        # the live loop: one open SWMR handle, refreshed until the run ends
+        lines: list[str] = []
+        last = watch(h5, tmp_path / "follow.png", window_s=None, refresh_s=0.5, say=lines.append)
+        assert last.status == "complete" and last.t_end == pytest.approx(5.0)
+        reached = [float(re.search(r"at t = ([\d.]+) s", ln).group(1)) for ln in lines]
+        assert len(reached) >= 2 and reached == sorted(reached) and reached[0] < 5.0 == reached[-1]
+        assert lines[-1].startswith("live: complete at t = 5.00 s")
         assert child.wait(timeout=240) == 0, child.stderr.read()
     finally:
         if child.poll() is None:
@@ -248,3 +256,13 @@ def test_run_options_override_the_scenario(fmu_dir, tmp_path):
                           text=True, timeout=300, env=_env())
     assert proc.returncode == 2
     assert proc.stderr.splitlines()[-1].startswith("icpwb: error: cli.yaml: duration")
+
+
+def test_a_running_file_without_new_rows_is_flagged():
+    frame = Frame(status="running", error=None, name="r", t_end=3.0, icp=None, icp_unit="",
+                  position=None, position_unit="", reference=None, beats=None, lateness_us=None)
+    assert title_of(frame) == "r: running at t = 3.00 s"
+    frame.stalled_s = 12.4
+    assert title_of(frame) == "r: running at t = 3.00 s (no new rows for 12 s: killed?)"
+    frame.status = "failed"  # a finished file is not waiting for anything
+    assert title_of(frame) == "r: failed at t = 3.00 s"

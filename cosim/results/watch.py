@@ -32,6 +32,8 @@ __all__ = ["Frame", "WatchError", "read_frame", "watch"]
 
 REFRESH_S = 1.0
 OPEN_TRIES_S = 5.0  # a file being created or entering SWMR mode refuses readers a moment
+SETUP_WAIT_S = 600.0  # a live view started with the run waits for its set-up (FMU builds)
+STALLED_S = 10.0  # a 'running' file without new rows this long: its writer may be dead
 
 
 class WatchError(OutputError, ValueError):
@@ -52,6 +54,7 @@ class Frame:
     reference: tuple[np.ndarray, np.ndarray] | None
     beats: np.ndarray | None
     lateness_us: dict | None
+    stalled_s: float = 0.0  # wall seconds without new rows while 'running'
 
 
 def _refreshed(group: h5py.Group | None) -> int:
@@ -112,6 +115,8 @@ def read_frame(f: h5py.File, window_s: float | None) -> Frame:
 def title_of(frame: Frame) -> str:
     """The figure's title: run, status (with the error), time reached, lateness."""
     head = f"{frame.name}: {frame.status} at t = {frame.t_end:.2f} s"
+    if frame.status == "running" and frame.stalled_s >= STALLED_S:
+        head += f" (no new rows for {frame.stalled_s:.0f} s: killed?)"
     if frame.error:
         head += f" ({frame.error})"
     late = frame.lateness_us
@@ -145,20 +150,31 @@ def draw(fig: Any, frame: Frame) -> None:
     fig.suptitle(title_of(frame), fontsize=9)
 
 
-def _open(path: Path, wait_s: float) -> h5py.File:
-    """The run file, opened for (SWMR) reading; a file still being set up, or refusing
-    readers for a moment (entering SWMR mode), is waited for up to `wait_s`."""
-    until = time.monotonic() + wait_s
+def _open(path: Path, setup_wait_s: float, say: Callable[[str], None] | None = None) -> h5py.File:
+    """The run file, opened for (SWMR) reading. A run still being set up (its file under
+    the setup name) is waited for up to `setup_wait_s`; a file refusing readers for a
+    moment (entering SWMR mode) up to OPEN_TRIES_S."""
+    t0 = time.monotonic()
+    tries_until = t0 + OPEN_TRIES_S
+    told = False
     while True:
-        if not path.exists() and not setup_name(path).exists():
-            raise WatchError(f"{path}: no such run file")
-        try:
-            return open_run(path)
-        except RunFileError as exc:
-            raise WatchError(str(exc).splitlines()[0]) from None
-        except OSError as exc:
-            if time.monotonic() > until:
-                raise WatchError(f"{path}: cannot open: {exc}".splitlines()[0]) from None
+        if not path.exists():
+            if not setup_name(path).exists():
+                raise WatchError(f"{path}: no such run file")
+            if time.monotonic() - t0 > setup_wait_s:
+                raise WatchError(f"{path}: its run has not started stepping within "
+                                 f"{setup_wait_s:g} s")
+            if say is not None and not told:
+                say(f"{path}: waiting for the run to start stepping")
+                told = True
+        else:
+            try:
+                return open_run(path)
+            except RunFileError as exc:
+                raise WatchError(str(exc).splitlines()[0]) from None
+            except OSError as exc:
+                if time.monotonic() > tries_until:
+                    raise WatchError(f"{path}: cannot open: {exc}".splitlines()[0]) from None
         time.sleep(0.2)
 
 
@@ -195,15 +211,19 @@ def watch(path: Path | str, out: Path | str | None = None, once: bool = False,
         window_s = None  # the whole run
     out = Path(out) if out is not None else None
     plt = pyplot() if out is not None else _live_pyplot()
-    f = _open(path, OPEN_TRIES_S)
+    f = _open(path, OPEN_TRIES_S if once else SETUP_WAIT_S, say)
     try:
         fig, _ = plt.subplots(2, 1, figsize=(9, 5.5), sharex=True)
         if out is None:
             plt.ion()
             plt.show(block=False)
+        last_t, last_change = None, time.monotonic()
         while True:
             started = time.monotonic()
             frame = read_frame(f, window_s)
+            if frame.t_end != last_t:
+                last_t, last_change = frame.t_end, started
+            frame.stalled_s = started - last_change
             draw(fig, frame)
             if out is not None:
                 _save(fig, out)
