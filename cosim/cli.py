@@ -144,6 +144,8 @@ def print_summary(s: dict, by: Iterable = (), verbose: bool = False) -> None:
     if timing.get("n"):
         print(f"  controller tick: p50 {timing['p50']:.1f} us, p99 {timing['p99']:.1f} us, "
               f"max {timing['max']:.1f} us")
+    if _pacing_line(s):
+        print(f"  {_pacing_line(s)}")
     for plugin in by:
         hook = getattr(plugin, "summary_lines", None)
         try:  # a plug-in's bug must not turn a complete run into a failed command
@@ -166,6 +168,17 @@ def print_summary(s: dict, by: Iterable = (), verbose: bool = False) -> None:
     print(f"  run file: {s.get('run_file')}")
 
 
+def _pacing_line(s: dict) -> str | None:
+    """The real-time pacing line of a summary (None for an unpaced run)."""
+    late = (s.get("controller") or {}).get("lateness_us") or {}
+    if not late.get("n"):
+        return None
+    paced = (s.get("pacing") or {}).get("paced_wall_s")
+    return (f"real-time pacing: tick lateness p50 {late['p50']:.0f} us, p99 {late['p99']:.0f} us, "
+            f"max {late['max']:.0f} us, {late['overruns']} overruns of {late['n']} ticks"
+            + (f"; paced {paced:.3f} s wall" if paced is not None else ""))
+
+
 def _run_progress(args: argparse.Namespace, total: float, desc: str):
     """(close, update) of a progress bar over simulated time; nothing with -q."""
     if args.quiet:
@@ -175,7 +188,7 @@ def _run_progress(args: argparse.Namespace, total: float, desc: str):
 
 
 def cmd_run(args) -> int:
-    from icpwb.cosim.run.runner import RunFailed, with_seed
+    from icpwb.cosim.run.runner import RunFailed, with_overrides, with_seed
     from icpwb.cosim.run.supervisor import run_supervised
 
     if args.no_python:  # the environment carries it into the run's own process
@@ -183,7 +196,7 @@ def cmd_run(args) -> int:
     loaded = load_scenario(args.scenario or DEFAULT_SCENARIO)
     if loaded.sweep_points > 1:  # counted, not expanded: a huge sweep is refused at once
         raise ScenarioError(f"{loaded.source}: has a sweep of {loaded.sweep_points} runs; use 'icpwb batch'")
-    loaded = with_seed(loaded.expand()[0][1], args.seed)
+    loaded = with_overrides(with_seed(loaded.expand()[0][1], args.seed), _run_overrides(args))
     sections = loaded.sections
     by = [p for p in (sections.controller, sections.learner) if p is not None]
     close, update = _run_progress(args, loaded.scenario.duration, loaded.scenario.name)
@@ -203,6 +216,16 @@ def cmd_run(args) -> int:
     if error is not None:
         print(f"icpwb: error: {error}", file=sys.stderr)
     return code
+
+
+def _run_overrides(args: argparse.Namespace) -> dict:
+    """Scenario fields `icpwb run` options set: --duration, --realtime."""
+    out: dict = {}
+    if args.duration is not None:
+        out["duration"] = args.duration
+    if args.realtime:
+        out["plant.pacing"] = "realtime"
+    return out
 
 
 def cmd_batch(args) -> int:
@@ -269,6 +292,18 @@ def cmd_report(args) -> int:
     return 0
 
 
+def cmd_watch(args) -> int:
+    """`icpwb watch RUN.h5`: ICP, position and reference of a run, refreshed once a second."""
+    from icpwb.cosim.results.watch import title_of, watch
+
+    frame = watch(Path(args.run), Path(args.out) if args.out else None, once=args.once,
+                  window_s=args.window, say=None if args.quiet or args.once else _message(args))
+    print(title_of(frame).replace("\n", "; "))
+    if args.out:
+        print(args.out)
+    return 0
+
+
 def cmd_fmu_build(args) -> int:
     """A user's Modelica file through the FMU cache (copied to --out when given), or the
     built-in catalogue exported into --out (default ./fmus); the FMUs' paths on stdout."""
@@ -321,6 +356,18 @@ def cmd_export_ssp(args) -> int:
     return 0
 
 
+def _add_watch_parser(sub) -> None:
+    w = sub.add_parser("watch", help="a live plot of a run file (ICP, position, reference), "
+                                     "refreshed once a second")
+    w.add_argument("run", metavar="RUN.h5", help="a run file, running, finished or failed")
+    w.add_argument("--out", metavar="PNG", help="write the figure to this PNG at each refresh "
+                                                 "instead of opening a window")
+    w.add_argument("--once", action="store_true", help="one snapshot (with --out), then return")
+    w.add_argument("--window", type=float, default=10.0,
+                   help="seconds of simulated time shown, the latest (0: the whole run; default 10)")
+    w.set_defaults(func=cmd_watch)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="icpwb", description="ICP waveform workbench")
     p.add_argument("--version", action="version", version=f"icpwb {__version__}")
@@ -331,6 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("scenario", nargs="?", help=f"scenario YAML (default: {DEFAULT_SCENARIO_NAME})")
     run.add_argument("--out", help="output folder (default: the scenario's output.dir)")
     run.add_argument("--seed", type=int, help="override the scenario's seed")
+    run.add_argument("--duration", type=float, help="override the scenario's duration [s]")
+    run.add_argument("--realtime", action="store_true",
+                     help="pace the run to the wall clock (plant.pacing: realtime)")
     run.add_argument("--no-python", action="store_true",
                      help="refuse a scenario that names Python code (controller type: python), "
                           "for scenario folders you do not trust (as ICPWB_NO_PYTHON=1)")
@@ -357,6 +407,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "or <batch folder>/report)")
     rep.set_defaults(func=cmd_report)
 
+    _add_watch_parser(sub)
     fmu = sub.add_parser("fmu", help="build or check FMUs").add_subparsers(
         dest="fmu_cmd", required=True, metavar="COMMAND")
     b = fmu.add_parser("build", help="compile a Modelica file, or the built-in models, into "
