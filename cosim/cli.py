@@ -188,8 +188,9 @@ def cmd_run(args) -> int:
     by = [p for p in (sections.controller, sections.learner) if p is not None]
     close, update = _run_progress(args, loaded.scenario.duration, loaded.scenario.name)
     code, error = 0, None
+    link = args.link or loaded.scenario.link
     try:
-        summary = run_supervised(loaded, Path(args.out) if args.out else None, progress=update,
+        summary = _run_over_link(args, loaded, link) if link else run_supervised(loaded, Path(args.out) if args.out else None, progress=update,
                                  say=None if args.quiet else say,
                                  env={"ICPWB_DEBUG": "1"} if args.debug else None)
     except RunFailed as exc:
@@ -203,6 +204,39 @@ def cmd_run(args) -> int:
     if error is not None:
         print(f"icpwb: error: {error}", file=sys.stderr)
     return code
+
+
+def _run_over_link(args, loaded, link: str) -> dict:
+    """The learner here, the controller and plant on the target at `link` (docs/link.md)."""
+    from icpwb.cosim.link.host import run_link
+
+    return run_link(loaded, link, Path(args.out) if args.out else None,
+                    say=None if args.quiet else say)
+
+
+def cmd_bench_serve(args) -> int:
+    """The target side of a link: the scenario's controller and plant, its pulse set by
+    the host (one learning session, then exit)."""
+    from icpwb.cosim.link.target import serve
+    from icpwb.cosim.link.transport import Faults
+    from icpwb.cosim.run.runner import RunFailed
+
+    faults = Faults(drop=args.drop, corrupt=args.corrupt, delay_ms=args.delay)
+    loaded = load_scenario(args.scenario)
+    try:
+        summary = serve(loaded, args.listen, args.pacing, faults, args.wait,
+                        Path(args.out) if args.out else None, say=None if args.quiet else say)
+    except RunFailed as exc:
+        if args.json:
+            emit(args, exc.summary)
+        print(f"icpwb: error: {exc}", file=sys.stderr)
+        return exit_code(exc)
+    if args.json:
+        emit(args, summary)
+    else:
+        print(f"{summary['scenario']}: {summary['status']}, {summary.get('sim_time_s', 0.0):.1f} s "
+              f"simulated; run file: {summary.get('run_file')}")
+    return 0
 
 
 def cmd_batch(args) -> int:
@@ -321,6 +355,38 @@ def cmd_export_ssp(args) -> int:
     return 0
 
 
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a probability, got '{text}'") from None
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {value}")
+    return value
+
+
+def _add_bench_parser(sub) -> None:
+    bench = sub.add_parser("bench", help="the bench's target side").add_subparsers(
+        dest="bench_command", required=True, metavar="COMMAND")
+    serve = bench.add_parser("serve", help="run a scenario's controller and plant for a host "
+                                           "that learns over a link (docs/link.md)")
+    serve.add_argument("scenario", help="the target's scenario (a controller, no learning section)")
+    serve.add_argument("--listen", required=True, metavar="URL",
+                       help="udp://HOST:PORT or serial:///dev/X?baud=115200")
+    serve.add_argument("--pacing", choices=["none", "realtime"],
+                       help="none: as fast as the link allows (lockstep); default: plant.pacing")
+    serve.add_argument("--drop", type=_probability, default=0.0, metavar="P",
+                       help="drop each frame sent or received with probability P")
+    serve.add_argument("--corrupt", type=_probability, default=0.0, metavar="P",
+                       help="flip a bit in each frame sent or received with probability P")
+    serve.add_argument("--delay", type=float, default=0.0, metavar="MS",
+                       help="send each frame MS milliseconds late")
+    serve.add_argument("--wait", type=float, default=600.0, metavar="S",
+                       help="seconds to wait for the host (default 600)")
+    serve.add_argument("--out", help="output folder (default: the scenario's output.dir)")
+    serve.set_defaults(func=cmd_bench_serve)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="icpwb", description="ICP waveform workbench")
     p.add_argument("--version", action="version", version=f"icpwb {__version__}")
@@ -334,7 +400,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-python", action="store_true",
                      help="refuse a scenario that names Python code (controller type: python), "
                           "for scenario folders you do not trust (as ICPWB_NO_PYTHON=1)")
+    run.add_argument("--link", metavar="URL",
+                     help="learn here, with the controller and plant on the target serving URL "
+                          "(udp://HOST:PORT or serial:///dev/X?baud=115200; docs/link.md); "
+                          "overrides the scenario's link")
     run.set_defaults(func=cmd_run)
+    _add_bench_parser(sub)
 
     batch = sub.add_parser("batch", help="run scenario files and their sweeps")
     batch.add_argument("scenarios", nargs="+")

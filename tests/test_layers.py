@@ -17,7 +17,7 @@ FOLDERS = {"icpwb": "icpwb", "icpwb.cosim": "cosim", "icpwb.control": "control",
            "icpwb.learning": "learning", "icpwb.models_fmu": "models_fmu"}
 # Rank of each room of the framework; a module may import its own room and lower ones.
 ROOMS = {"errors": 0, "values": 0, "plugins": 0, "fmi": 1, "config": 2, "results": 3,
-         "step": 4, "run": 5, "cli": 6}
+         "step": 4, "run": 5, "link": 5, "cli": 6}
 OLD_TOP = {"cosim", "control", "learning", "models_fmu"}
 
 

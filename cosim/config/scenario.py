@@ -300,6 +300,9 @@ class Scenario(Strict):
     controller: ControllerSpec = Field(default_factory=ControllerSpec)
     reference: dict[str, Any] | None = Field(None, description="the controller plug-in's section")
     learning: dict[str, Any] | None = Field(None, description="the learner plug-in's section")
+    link: str | None = Field(None, description="udp://HOST:PORT or serial:///dev/X: the learning "
+                             "section runs here, the controller on the target at the link's far "
+                             "end (icpwb bench serve; docs/link.md)")
     output: OutputSpec = Field(default_factory=OutputSpec)
     sweep: dict[str, Annotated[list[Any], Field(min_length=1)]] = Field(
         default_factory=dict, description="dotted key -> values, one run per point of the grid; "
@@ -458,6 +461,15 @@ def _python_controller(spec: str, source: str) -> None:
         raise ScenarioError(f"{source}: {_one_line(str(exc))}") from None
 
 
+def _linked(sc: Scenario, source: str) -> None:
+    """A scenario that names a link learns here and controls at the far end."""
+    if sc.learning is None:
+        raise ScenarioError(f"{source}: link: only a learning scenario runs over a link")
+    if sc.controller.type != "none":
+        raise ScenarioError(f"{source}: link: the controller runs on the target (its own "
+                            f"scenario); leave the controller section out here")
+
+
 def _validate_plugins(sc: Scenario, ctx: RunContext, source: str) -> Sections:
     kind = sc.controller.type
     out = Sections()
@@ -478,8 +490,10 @@ def _validate_plugins(sc: Scenario, ctx: RunContext, source: str) -> Sections:
         out.reference = _section(plugin.reference_model, sc.reference or {}, ("reference",),
                                  source) if plugin.reference_model is not None else None
         _checked(plugin.check, source, out.options, out.reference, ctx)
+    if sc.link is not None:
+        _linked(sc, source)
     if sc.learning is not None:
-        if out.controller is None or not plugins.supports_learning(out.controller):
+        if sc.link is None and (out.controller is None or not plugins.supports_learning(out.controller)):
             raise ScenarioError(f"{source}: learning: the '{kind}' controller cannot be driven "
                                 f"by a learner (use one that supports learning, e.g. "
                                 f"offset_free_mpc)")
