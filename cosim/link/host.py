@@ -172,6 +172,8 @@ def run_link(loaded: Loaded, link_url: str, out_dir: Path | None = None,
                           wall, blocks | {"sim_time_s": last_end})
     if loop is not None:
         summary["controller"] = loop.summary()
+    if loop is not None:  # ticks the target measured a limited channel out of bounds
+        summary["constraint_violations"]["target_ticks_out_of_limits"] = tracking.violations
     summary["link"] = {"url": url.text, **(link.stats if link is not None else {})}
     summary = write_summary(run_dir / "summary.json", summary)
     if status != "complete":
