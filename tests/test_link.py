@@ -187,9 +187,17 @@ def _scenarios(tmp_path: Path, link: str) -> tuple[Path, Path, Path]:
 
 
 def _serve(scenario: Path, listen: str, *faults: str) -> subprocess.Popen:
-    return subprocess.Popen([str(ICPWB), "-q", "bench", "serve", str(scenario), "--listen", listen,
+    """`icpwb bench serve`, returned once it listens."""
+    proc = subprocess.Popen([str(ICPWB), "bench", "serve", str(scenario), "--listen", listen,
                              "--pacing", "none", "--wait", "120", *faults],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    for line in proc.stderr:
+        if "waiting on" in line:  # then drained, so that its messages never block it
+            proc.lines = []
+            threading.Thread(target=lambda: proc.lines.extend(proc.stderr), daemon=True).start()
+            return proc
+    proc.wait()
+    raise AssertionError(f"bench serve ended before listening (rc {proc.returncode})")
 
 
 def _run(*args, timeout=300) -> subprocess.CompletedProcess:
@@ -232,7 +240,7 @@ def test_udp_split_run_learns_exactly_as_the_local_run(local_reference, tmp_path
     url = f"udp://127.0.0.1:{port}?resend=0.05"
     done, server, runs = _split_run(tmp_path, f"udp://127.0.0.1:{port}", url, *faults)
     assert done.returncode == 0, done.stderr
-    assert server.returncode == 0, server.stderr.read()
+    assert server.returncode == 0, "".join(server.lines)
     summary = json.loads(done.stdout)
     ref_it, ref = local_reference
     got = _iterations(runs / "modulation_90bpm_link")
@@ -284,7 +292,7 @@ def test_serial_split_run_over_a_pty_pair_with_drops(local_reference, tmp_path):
     finally:
         close()
     assert done.returncode == 0, done.stderr
-    assert server.returncode == 0, server.stderr.read()
+    assert server.returncode == 0, "".join(server.lines)
     np.testing.assert_allclose(_iterations(runs / "modulation_90bpm_link"), local_reference[0],
                                rtol=1e-9, atol=1e-12)
 

@@ -23,6 +23,7 @@ from . import frame as fr
 from .endpoint import Endpoint
 from .transport import LinkError, open_transport, parse_url
 
+CONNECT_S = 60.0  # the target may still be starting (imports, its controller's build)
 STARTUP_S = 300.0  # the target loads its FMUs and builds its controller before it acks START
 
 
@@ -82,14 +83,28 @@ class RemoteTracking:
         return {"beats": self.beats, "limit_violation_ticks": self.violations}
 
 
-def feed(loop, tracking: RemoteTracking, beat: fr.Beat) -> None:
-    """One beat into the loop: its samples as the master's ticks, then the trigger."""
+def feed(loop, tracking: RemoteTracking, beat: fr.Beat, traces=None, logs=None) -> None:
+    """One beat into the loop: its samples as the master's ticks, then the trigger. The
+    samples and the loop's log channels go to the `traces` and `logs` streams (the run
+    file's /traces and /controller) when given."""
     y = np.zeros(1)
     u = np.zeros(len(loop.actuators))
-    log = np.zeros(len(loop.log_channels))
     for k, p in enumerate(beat.icp):
+        t = beat.start_s + k * tracking.dt
         y[0] = p
-        loop.step(beat.start_s + k * tracking.dt, y, u, log)
+        log = logs.row() if logs is not None else np.zeros(len(loop.log_channels) + 1)
+        loop.step(t, y, u, log[1:])
+        if logs is not None:
+            log[0] = t
+            if logs.commit():
+                logs.write()
+        if traces is not None:
+            traces.row()[:] = (t, p)
+            if traces.commit():
+                traces.write()
+    for stream in (traces, logs):
+        if stream is not None:
+            stream.write()
     tracking.trigger(beat)
 
 
@@ -119,7 +134,8 @@ def run_link(loaded: Loaded, link_url: str, out_dir: Path | None = None,
         say(f"link: connecting to {url.text}")
         eps = float(getattr(sec.learning, "epsilon_mm", float("nan")))
         info = fr.unpack_json(link.request(fr.HELLO, fr.pack_json(
-            {"version": fr.VERSION, "scenario": sc.name, "epsilon_mm": eps}), fr.INFO).payload)
+            {"version": fr.VERSION, "scenario": sc.name, "epsilon_mm": eps}), fr.INFO,
+            timeout_s=max(CONNECT_S, url.timeout_s)).payload)
         if info.get("version") != fr.VERSION:
             raise LinkError(f"link: the target speaks protocol {info.get('version')}, "
                             f"this host {fr.VERSION}")
@@ -134,6 +150,9 @@ def run_link(loaded: Loaded, link_url: str, out_dir: Path | None = None,
             "controller_type": "link", "link": url.text, "target_scenario": info.get("scenario", ""),
         }, compress=sc.output.compress)
         loop.open_results(recorder)
+        rows = int(np.ceil(3.0 / tracking.dt)) + 1  # the longest beat the loop judges
+        traces = recorder.stream("traces", [("time", "s"), (info.get("icp", "icp"), "mmHg")], rows)
+        logs = recorder.stream("controller", [("time", "s"), *loop.log_channels], rows)
         recorder.start()
         link.request(fr.START, fr.pack_json({"shape": list(_shape_values(tracking.shape))}),
                      fr.ACK, timeout_s=max(STARTUP_S, url.timeout_s))
@@ -144,7 +163,7 @@ def run_link(loaded: Loaded, link_url: str, out_dir: Path | None = None,
             if beat.end_s > sc.duration:
                 raise LinkError(f"link: the target passed the scenario's duration {sc.duration} s "
                                 f"before learning finished")
-            feed(loop, tracking, beat)
+            feed(loop, tracking, beat, traces, logs)
             last_end = beat.end_s
             link.reply(req, fr.CMD, fr.pack_cmd(beat.index, _shape_values(tracking.shape),
                                                 bool(loop.finished)))

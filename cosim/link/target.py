@@ -127,17 +127,17 @@ def serve(loaded: Loaded, listen: str, pacing: str | None = None, faults: Faults
     if getattr(loaded.scenario.plant, "pacing", "none") == "realtime":
         raise ConfigError("bench serve: plant.pacing realtime needs a non-blocking link "
                           "exchange, which this target does not have; use --pacing none")
-    controller = make_controller(loaded, say)
-    if controller is None:
-        raise ConfigError(f"{loaded.source}: controller: the target needs a controller")
-    tracking = learnable(getattr(controller, "inner", controller), "bench serve")
     icp = loaded.roles.require("icp", "bench serve")
     limits = {lim.channel: (lim.min, lim.max) for lim in loaded.scenario.limits.values()}
-    transport = open_transport(url, listen=True)
+    transport = open_transport(url, listen=True)  # first: a host's HELLO waits in the socket
     if faults.any:
         transport = FaultyTransport(transport, faults, seed=loaded.scenario.seed)
     link = Endpoint(transport, url, "host")
     try:
+        controller = make_controller(loaded, say)
+        if controller is None:
+            raise ConfigError(f"{loaded.source}: controller: the target needs a controller")
+        tracking = learnable(getattr(controller, "inner", controller), "bench serve")
         say(f"bench serve: {loaded.scenario.name} waiting on {url.text}")
         hello = link.next_request({fr.HELLO}, timeout_s=wait_s)
         asked = fr.unpack_json(hello.payload)
