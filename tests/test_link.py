@@ -335,3 +335,18 @@ def test_run_refuses_a_bad_link_url_in_one_line(tmp_path):
     done = _run("run", host, "--link", "udp://127.0.0.1")
     assert done.returncode == 2
     assert done.stderr.strip().splitlines()[-1].startswith("icpwb: error: link URL 'udp://127.0.0.1'")
+
+
+def test_serve_refuses_a_learning_scenario_and_checks_the_pacing():
+    from icpwb.cosim.config.scenario import PlantSpec, load_scenario
+    from icpwb.cosim.link.target import check_pacing, serve
+
+    with pytest.raises(ConfigError, match="the learning section belongs to the host's scenario"):
+        serve(load_scenario(SCENARIO_DIR / "modulation_90bpm.yaml"), "udp://127.0.0.1:1")
+    target = load_scenario(SCENARIO_DIR / "bench_target_90bpm.yaml")
+    assert check_pacing(target, "none") is target or check_pacing(target, "none").scenario.plant.pacing == "none"
+    if "pacing" in PlantSpec.model_fields:  # the master paces: the value is passed through
+        assert check_pacing(target, "realtime").scenario.plant.pacing == "realtime"
+    else:
+        with pytest.raises(ConfigError, match="no wall-clock pacing"):
+            check_pacing(target, "realtime")

@@ -5,6 +5,8 @@ The controller is the one `icpwb run` builds; `LinkTarget` takes the place the l
 loop takes locally (icpwb.learning.loop.LearningController) and forwards what the loop
 reads and writes. With `--pacing none` the exchange is in lockstep: at each trigger the
 master waits for the host's answer, so a run over the link steps exactly as a local one.
+Under `plant.pacing: realtime` the exchange waits all the same (on a local link a small
+part of a tick; the master counts it as lateness).
 """
 from __future__ import annotations
 
@@ -124,9 +126,6 @@ def serve(loaded: Loaded, listen: str, pacing: str | None = None, faults: Faults
         raise ConfigError(f"{loaded.source}: learning: the target runs the controller only; "
                           f"the learning section belongs to the host's scenario")
     loaded = check_pacing(loaded, pacing)
-    if getattr(loaded.scenario.plant, "pacing", "none") == "realtime":
-        raise ConfigError("bench serve: plant.pacing realtime needs a non-blocking link "
-                          "exchange, which this target does not have; use --pacing none")
     icp = loaded.roles.require("icp", "bench serve")
     limits = {lim.channel: (lim.min, lim.max) for lim in loaded.scenario.limits.values()}
     transport = open_transport(url, listen=True)  # first: a host's HELLO waits in the socket
