@@ -350,3 +350,25 @@ def test_serve_refuses_a_learning_scenario_and_checks_the_pacing():
     else:
         with pytest.raises(ConfigError, match="no wall-clock pacing"):
             check_pacing(target, "realtime")
+
+
+def test_a_target_whose_run_ends_first_fails_the_host_with_its_message(fmu_dir, tmp_path):
+    port = _free_port()
+    target, host, _ = _scenarios(tmp_path, f"udp://127.0.0.1:{port}")
+    sc = yaml.safe_load(target.read_text())
+    sc["duration"] = 5.0  # about 7 beats: learning cannot finish
+    target.write_text(yaml.safe_dump(sc))
+    server = _serve(target, f"udp://127.0.0.1:{port}")
+    try:
+        done = _run("run", host)
+        server.wait(timeout=60)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait()
+    assert done.returncode == 1 and server.returncode == 1
+    errors = [l for l in done.stderr.splitlines() if l.startswith("icpwb: error:")]
+    assert len(errors) == 1 and "the target failed: the target's run ended at duration" in errors[0], \
+        done.stderr
+    summary = json.loads((tmp_path / "runs" / "modulation_90bpm_link" / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["learning"]["complete"] is False
