@@ -42,7 +42,7 @@ class LearningOptions(Strict):
     iterations: Count = Field(20, ge=1, le=200)
     random_points: Count = Field(5, ge=1)
     beta: Finite = Field(2.0, gt=0.0)
-    cost_lambda: Finite = Field(1.0, ge=0.0)
+    cost_lambda: Finite = Field(0.1, ge=0.0)
     delay_s: tuple[Finite, Finite] = (0.0, 0.2)
     magnitude_mm: tuple[Finite, Finite] = (0.2, 1.25)
     periods: Count = Field(5, ge=1)
@@ -50,8 +50,9 @@ class LearningOptions(Strict):
     max_settle_periods: Count = Field(30, ge=1)
     baseline_periods: Count = Field(5, ge=1)
     final_periods: Count = Field(10, ge=1)
-    energy: Literal["sum", "mean", "mean_shift"] = Field(
-        "mean_shift", description="E of the cost: sum or mean of p_i^2, or the mean's shift squared")
+    energy: Literal["sum", "mean", "mean_shift", "mean_rise"] = Field(
+        "mean_rise", description="E of the cost: sum or mean of p_i^2, the mean's shift squared, "
+        "or its rise in % weighed by the baseline amplitude")
 
     @model_validator(mode="after")
     def _bounds(self):

@@ -1,10 +1,14 @@
-# The paper's future work: reference learning over the heart rate (contextual BO).
-# CGP-UCB (Krause and Ong 2011) learns J over (delay, magnitude, heart rate) at 60 and at
-# 120 BPM, then the learnt model recommends the pulse, without further learning, at an
-# unseen constant 90 BPM and along a 75 -> 105 BPM ramp. The learning controller sets the
-# phantom's heart rate (role heart_rate), as an experimenter sets a phantom's rate; each
-# stage measures its own resting baseline first. Every stage is also run with theta* of
-# the 60 BPM stage, what a non-contextual learner would use (summary: learning.evaluation).
+# The paper's future work: reference learning over the heart rate (contextual BO), where
+# the rate can matter. CGP-UCB (Krause and Ong 2011) learns J over (delay, magnitude,
+# heart rate) at 60 and at 150 BPM, with delays reaching into diastole (up to 0.35 s: at
+# 60 BPM systole ends near 0.3 s; at 150 BPM a pulse longer than the 0.4 s beat swallows
+# the next trigger) and a mean term that bites (energy: mean_rise, lambda = 1: one % of
+# mean rise costs as much as one unit of amplification). The learnt model then
+# recommends the pulse, with no further iteration, at 120 and 90 BPM, rates it never saw.
+# The learning controller sets the phantom's heart rate (role heart_rate), as an
+# experimenter sets a phantom's rate; each stage measures its own resting baseline
+# first. Every stage is also run with theta* of the 60 BPM stage, what a non-contextual
+# learner would use (summary: learning.evaluation; docs/figures.md).
 name: contextual_hr
 duration: 1200.0          # s at most: the run ends when the schedule is done
 seed: 1
@@ -56,12 +60,12 @@ reference:
 output: {dir: ../runs}
 learning:
   learner: cgp_ucb          # GP over (delay, magnitude, heart rate); UCB maximised at the current rate
-  iterations: 41            # in all: the sum over the schedule
+  iterations: 36            # in all: the sum over the schedule
   random_points: 5
   beta: 2.0
-  cost_lambda: 0.5         # docs/figures.md: at 120 BPM, lambda = 1 puts J's optimum near 1.88x
-  energy: mean_shift
-  delay_s: [0.0, 0.2]
+  cost_lambda: 1.0
+  energy: mean_rise         # E = (a0 r)^2, r the mean rise [%] (icpwb.learning.cost)
+  delay_s: [0.0, 0.35]
   magnitude_mm: [0.2, 1.25]
   heart_rate_bpm: [40, 160] # scales the GP's heart-rate input
   periods: 5
@@ -71,6 +75,6 @@ learning:
   final_periods: 10
   schedule:
     - {label: train 60 BPM, heart_rate_bpm: 60, iterations: 20}
-    - {label: train 120 BPM, heart_rate_bpm: 120, iterations: 16}
-    - {label: unseen 90 BPM, heart_rate_bpm: 90, extra_iterations: 5}
-    - {label: ramp 75-105 BPM, heart_rate_bpm: [75, 105], ramp_s: 20}
+    - {label: train 150 BPM, heart_rate_bpm: 150, iterations: 16}
+    - {label: unseen 120 BPM, heart_rate_bpm: 120}
+    - {label: unseen 90 BPM, heart_rate_bpm: 90}
