@@ -12,6 +12,11 @@ Decision vector z = [u_0..u_{N-1}, s_pos_1..N, s_vel_1..N]. Everything that depe
 only on (A, B, N) is built once; a tick updates the linear term and the constraint
 bounds and calls DAQP (a dual active-set solver for small dense QPs) warm-started from
 the previous active set, through its set-up-once `daqp.Model`.
+
+Each solve also counts which constraints hold with equality at its solution
+(`ACTIVE`, `active_ticks`): a family is active at a tick when any of its rows over the
+horizon lies on its bound, read from the solution and the bounds (solver-independent),
+and `applied` counts the ticks whose first input u_0 lies on the input box.
 """
 from __future__ import annotations
 
@@ -49,6 +54,11 @@ def prediction_matrices(A: np.ndarray, B: np.ndarray, N: int):
         for j in range(i + 1):
             gamma[i, j] = (powers[i - j] @ B).ravel()
     return phi, gamma
+
+
+# The constraint families, in the order of `CondensedMPC.Ac`'s row blocks after the input box.
+ACTIVE = ("current_max", "current_min", "position_max", "position_min", "velocity_max",
+          "velocity_min")
 
 
 class CondensedMPC:
@@ -98,6 +108,8 @@ class CondensedMPC:
         self.failures = 0
         self.solve_ns: list[int] = []
         self.last_u = np.zeros(N)
+        self._active = np.zeros((len(ACTIVE), 2), dtype=np.int64)
+        self._rows = np.zeros(4 * N)
         self._setup = False
         if solver == "daqp":
             if daqp is None:
@@ -185,7 +197,32 @@ class CondensedMPC:
             self.last_u = np.append(self.last_u[1:], 0.0)
             return float(np.clip(self.last_u[0], *self.limits.u)), int(status)
         self.last_u[:] = z[: self.N]
+        self._count_active(z)
         return float(z[0]), int(status)
+
+    def _count_active(self, z: np.ndarray, tol: float = 1e-6) -> None:
+        """Add this solution's active constraint families to the counts. `tol` (in the
+        rows' units, mm, mm/s, A) is far above the solvers' 1e-8..1e-12 residuals and far
+        below any margin the plan keeps on purpose."""
+        N, g = self.N, 3 * self.N
+        lo_u, hi_u = self.limits.u
+        np.dot(self.Ac, z, out=self._rows)
+        rows, bu, bl = self._rows, self.bu[g:], self.bl[g:]
+        u = z[:N]
+        hits = (u >= hi_u - tol, u <= lo_u + tol,
+                rows[:N] >= bu[:N] - tol, rows[N:2 * N] <= bl[N:2 * N] + tol,
+                rows[2 * N:3 * N] >= bu[2 * N:3 * N] - tol, rows[3 * N:] <= bl[3 * N:] + tol)
+        for k, hit in enumerate(hits):
+            self._active[k, 0] += hit.any()
+            self._active[k, 1] += hit[0]  # u_0, or the state after it (i = 1)
+
+    def active_ticks(self) -> dict:
+        """Per constraint family, the successful solves at which it was active somewhere
+        over the horizon (`horizon`) and at the first step (`first`: the applied u_0, or
+        the predicted state x_1 it leads to)."""
+        out = {name: {"horizon": int(n[0]), "first": int(n[1])}
+               for name, n in zip(ACTIVE, self._active)}
+        return out | {"solves": len(self.solve_ns) - self.failures}
 
     def timing_us(self) -> dict[str, float]:
         """p50 and p99 of the solves (QP assembly, solver update and solve) [us]."""

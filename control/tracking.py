@@ -278,7 +278,8 @@ class MPCStrategy(_DeviationMPC):
         return du + self.u_op, status
 
     def summary(self) -> dict:
-        return {"qp_failures": self.mpc.failures, "qp_timing_us": self.mpc.timing_us()}
+        return {"qp_failures": self.mpc.failures, "qp_timing_us": self.mpc.timing_us(),
+                "active_ticks": self.mpc.active_ticks()}
 
 
 class OffsetFreeStrategy(_DeviationMPC):
@@ -384,7 +385,7 @@ class OffsetFreeStrategy(_DeviationMPC):
     def summary(self) -> dict:
         conv = self.memory.convergence
         return {"qp_failures": self.mpc.failures, "qp_timing_us": self.mpc.timing_us(),
-                "disturbance_model": self.dm.kind,
+                "active_ticks": self.mpc.active_ticks(), "disturbance_model": self.dm.kind,
                 "periodic_memory": self.periodic, "detectability_sv": self.detect_sv,
                 "guard_trips": self.guard_trips, "memory_resamples": self.memory.resamples,
                 "last_convergence_mm": conv if np.isfinite(conv) else None}

@@ -314,6 +314,15 @@ def _iteration_rates(f: h5py.File) -> np.ndarray | None:
     return out
 
 
+def _stage_tick(entry: dict, stages: list[dict]) -> str:
+    """A stage's tick label: its label and what it learnt, from the schedule (not from
+    the label's wording): trained with n iterations, n extra iterations, or unseen."""
+    st = next((s for s in stages if s["label"] == entry["label"]), {})
+    n, extra = st.get("iterations", 0), st.get("extra_iterations", 0)
+    what = (f"trained, {n} it." if n else f"{extra} extra it." if extra else "unseen, 0 it.")
+    return f"{entry['label']}\n({what})"
+
+
 def contextual_figure(f: h5py.File, out: Path) -> list[Path]:
     """Learning over heart rates, from /learning/evaluation and the iterations."""
     import json
@@ -353,11 +362,10 @@ def contextual_figure(f: h5py.File, out: Path) -> list[Path]:
              label="theta* of the first stage")
     for i, e in enumerate(entries):
         for dx, key in ((-0.2, "max_mean_increase_pct"), (0.2, "non_contextual_max_mean_increase_pct")):
-            ax_e.text(i + dx, 1.52, f"{e.get(key, np.nan):.2f} %", ha="center", va="bottom",
-                      fontsize=7, color="w")
-    ax_e.set_ylim(1.5, 2.25)
-    ax_e.set_xticks(x, [f"{e['label']}{'' if e['trained'] else ' (unseen)'}" for e in entries],
-                    rotation=20, fontsize=7)
+            ax_e.text(i + dx, 0.05, f"{e.get(key, np.nan):.2f} %", ha="center", va="bottom",
+                      fontsize=7, color="w", rotation=90)
+    ax_e.set_ylim(0.0, 2.3)  # from 0: bar heights compare as amplifications
+    ax_e.set_xticks(x, [_stage_tick(e, stages) for e in entries], rotation=20, fontsize=7)
     ax_e.set(ylabel="amplification", title="per stage (numbers: max mean rise)")
     ax_e.legend(fontsize=7, loc="upper right")
     fig.tight_layout()

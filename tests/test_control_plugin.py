@@ -15,7 +15,7 @@ import pytest
 from pydantic import ValidationError
 
 from icpwb.control.model import IdentifiedModel
-from icpwb.control.mpc import Limits
+from icpwb.control.mpc import ACTIVE, Limits
 from icpwb.control.plugin import MPCPlugin, OffsetFreeMPCPlugin, PIDPlugin, ReferenceSpec
 from icpwb.control.reference import PulseShape
 from icpwb.control.tracking import (Floor, MPCStrategy, OffsetFreeStrategy, PIDStrategy,
@@ -160,7 +160,8 @@ def test_build_takes_channels_from_the_roles(tmp_path):
     assert c.dt == DT and c.shape.magnitude_mm == 0.5
     assert c.summary() == {"kind": "offset_free_mpc", "beats": 0, "triggers_ignored": 0,
                            "horizon": 15, "pulse_timing": "seconds", "qp_failures": 0,
-                           "qp_timing_us": {},
+                           "qp_timing_us": {}, "active_ticks": {
+                               **{name: {"horizon": 0, "first": 0} for name in ACTIVE}, "solves": 0},
                            "disturbance_model": "input", "memory_resamples": 0,
                            "periodic_memory": True,
                            "detectability_sv": pytest.approx(_input_form_sv(MODEL), rel=1e-12),

@@ -26,7 +26,7 @@ from icpwb.cosim.fmi.units import (BY_NAME, ROLE_UNITS, UNCHECKED, Conversion, U
                                    fmu_units, known, resolve)
 from icpwb.cosim.results.metrics import (at_ticks, beat_table, count_outside, mate, nrmse_pct,
                                          percentiles_us, summarise, tracking_block)
-from icpwb.learning.cost import amplification, cost, mean_rise_pct
+from icpwb.learning.cost import amplification, cost, mean_rise_energy, mean_rise_pct
 from icpwb.models_fmu.units import BaseUnit, UnitError, parse_unit
 
 MMHG = 133.322387415  # Pa per mmHg (ISO 80000-4)
@@ -246,13 +246,30 @@ def test_cost_is_the_papers_eq_bo_cost_with_lambda():
     assert cost([1.0, 3.0], 2.0, 2.0, 1.0, "sum") == -2.0  # a list works: E = 1 + 1
     with pytest.raises(ValueError, match="at least two ICP samples"):
         cost(np.array([15.0]), 2.0, 15.0)
-    with pytest.raises(ValueError, match=r"energy must be one of sum, mean, mean_shift, got 'max'"):
+    with pytest.raises(ValueError, match=r"energy must be one of sum, mean, mean_shift, mean_rise, got 'max'"):
         cost(p, 2.0, 15.0, 1.0, "max")
     for bad in ("zzz", "sun", "means"):  # sorting after or near the valid names
         with pytest.raises(ValueError, match="energy must be one of"):
             cost(p, 2.0, 15.0, 1.0, bad)
-    # the defaults: lambda 1 (the paper's), energy mean_shift
-    assert cost(p, 2.0, 15.0) == pytest.approx(-1.0 - 0.140625, rel=1e-14)
+    # the defaults: lambda 0.1, energy mean_rise: rise 0.375 / 15 = 2.5 %, a0 = 1 -> E = 6.25
+    assert cost(p, 2.0, 15.0) == pytest.approx(-1.0 - 0.1 * 6.25, rel=1e-14)
+
+
+def test_mean_rise_reading_weighs_percent_of_mean_rise_against_amplification():
+    """mean_rise: J / a0^2 = -(A - 2)^2 - lambda r^2 with r in % of the baseline mean."""
+    p = np.array([15.0, 15.5, 16.0, 15.0])  # mean 15.375, peak-to-peak 1.0
+    # baseline 15 mmHg, a0 = 0.8 (amp_ref 1.6): A = 1.25, r = 2.5 %
+    for lam in (0.0, 0.3, 2.0):
+        j = cost(p, 1.6, 15.0, lam, "mean_rise")
+        assert j / 0.8 ** 2 == pytest.approx(-(1.25 - 2.0) ** 2 - lam * 2.5 ** 2, rel=1e-13)
+    assert mean_rise_energy(15.375, 15.0, 1.6) == pytest.approx((0.8 * 2.5) ** 2, rel=1e-14)
+    # the waveform scaled by 3 about the baseline: A stays 1.25 (a0 2.4), r triples to 7.5 %;
+    # J / a0^2 reads the same formula, so lambda means the same at any amplitude
+    q = 15.0 + 3.0 * (p - 15.0)  # mean 16.125, peak-to-peak 3.0
+    assert cost(q, 4.8, 15.0, 1.0, "mean_rise") / 2.4 ** 2 == pytest.approx(
+        -(1.25 - 2.0) ** 2 - 7.5 ** 2, rel=1e-13)
+    # a mean below the baseline costs as much as the same rise above it
+    assert mean_rise_energy(14.625, 15.0, 1.6) == mean_rise_energy(15.375, 15.0, 1.6)
 
 
 # ------------------------------------------------------------------ the pulse reference

@@ -32,7 +32,7 @@ def test_cost_on_hand_computed_beats():
     assert cost(np.array([15.0, 17.0]), 2.0, 16.0, 1.0, "sum") == pytest.approx(-2.0)
     # The mean's shift itself: (15.375 - 15)^2 = 0.140625; the amplitude costs nothing.
     assert cost(p, 2.0, 15.0, 1.0, "mean_shift") == pytest.approx(-1.0 - 0.140625)
-    assert cost(p, 2.0, 15.0, 1.0) == cost(p, 2.0, 15.0, 1.0, "mean_shift")  # the default
+    assert cost(p, 2.0, 15.0, 1.0) == cost(p, 2.0, 15.0, 1.0, "mean_rise")  # the default
     doubled = 15.0 + np.array([-1.0, 1.0, -1.0, 1.0])  # twice the amplitude, the same mean
     assert cost(doubled, 2.0, 15.0, 1.0, "mean_shift") == 0.0
     assert cost(doubled, 2.0, 15.0, 1.0, "mean") == pytest.approx(-1.0)  # energy: below 2x

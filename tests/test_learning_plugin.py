@@ -35,7 +35,7 @@ def test_gp_ucb_is_the_registered_default():
     ({"iterations": 0}, "greater than or equal to 1"),
     ({"iterations": True}, "not a boolean"),
     ({"beta": float("inf")}, "finite"),
-    ({"energy": "max"}, "'sum', 'mean' or 'mean_shift'"),
+    ({"energy": "max"}, "'sum', 'mean', 'mean_shift' or 'mean_rise'"),
     ({"periodz": 3}, "Extra inputs are not permitted"),
 ])
 def test_options_are_refused_with_a_reason(section, message):

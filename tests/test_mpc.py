@@ -173,3 +173,52 @@ def test_pid_tuned_by_simc_is_stable_and_calm():
     assert ys.max() < 1.13 + 0.25 * 0.5  # overshoot below 25 % of the step
     t63 = np.argmax(ys > 0.63 + 0.63 * 0.5) * DT
     assert 0.05 < t63 < 0.4  # conservative: about tau_c, not aggressive
+
+
+def _families_active(A, B, x0, z, w_pos, w_vel, lim: Limits, N: int, tol: float = 1e-5):
+    """Which constraint families hold with equality at the solution z, by simulating the
+    model with z's inputs (not through the MPC's condensed matrices): per family
+    (any over the horizon, at the first step)."""
+    u, s_pos, s_vel = z[:N], z[N:2 * N], z[2 * N:3 * N]
+    x, pos, vel = np.array(x0, float), np.zeros(N), np.zeros(N)
+    for i in range(N):
+        x = A @ x + B * u[i]
+        pos[i], vel[i] = x[0] + w_pos[i], x[1] + w_vel[i]
+    hits = (u >= lim.u[1] - tol, u <= lim.u[0] + tol,
+            pos - s_pos >= lim.pos[1] - tol, pos + s_pos <= lim.pos[0] + tol,
+            vel - s_vel >= lim.vel[1] - tol, vel + s_vel <= lim.vel[0] + tol)
+    return np.array([[h.any(), h[0]] for h in hits], dtype=int)
+
+
+def test_active_set_counts_match_a_simulation_of_the_solution():
+    A, B = model()
+    N = 15
+    lim = Limits(pos=(0.0, 2.6), vel=(-40.0, 40.0), u=(-0.3, 0.3))  # u: up to 75 mm/s
+    mpc = CondensedMPC(A, B, N, lim)
+    rng = np.random.default_rng(3)
+    expected = np.zeros((6, 2), dtype=int)
+    for _ in range(80):
+        x0 = np.array([rng.uniform(0.2, 2.4), rng.uniform(-30, 30)])
+        r = np.clip(rng.uniform(0.3, 3.2) + rng.normal(0, 0.4, N).cumsum() * 0.1, -0.5, 3.5)
+        w_pos, w_vel = rng.normal(0, 0.05, N), rng.normal(0, 2.0, N)
+        _, status = mpc.solve(x0, r, w_pos, w_vel)
+        assert status >= 1
+        ref = reference_solve(*mpc.qp(x0, r, w_pos, w_vel))
+        expected += _families_active(A, B, x0, ref, w_pos, w_vel, lim, N)
+    got = mpc.active_ticks()
+    assert got["solves"] == 80
+    for k, name in enumerate(("current_max", "current_min", "position_max", "position_min",
+                              "velocity_max", "velocity_min")):
+        assert (got[name]["horizon"], got[name]["first"]) == tuple(expected[k]), name
+    # the sample is one where the limits bind: inputs, positions and velocities
+    assert min(expected[0, 0], expected[2, 0], expected[4, 0] + expected[5, 0]) > 5
+    assert all(got[n]["first"] <= got[n]["horizon"] for n in got if n != "solves")
+
+
+def test_no_active_constraint_inside_a_loose_box():
+    A, B = model()
+    mpc = CondensedMPC(A, B, 15, Limits(pos=(-100.0, 100.0), vel=(-1e4, 1e4), u=(-1e3, 1e3)))
+    mpc.solve(np.array([0.63, 0.0]), np.full(15, 0.7))
+    counts = mpc.active_ticks()
+    assert counts["solves"] == 1
+    assert all(counts[n] == {"horizon": 0, "first": 0} for n in counts if n != "solves")
