@@ -74,6 +74,10 @@ class TrackingOptions(_Section):
     brake_lead_s: Real = Field(0.006, ge=0.0, le=0.1)
     # Divergence guard: tracking error [mm] beyond which the memory is dropped (null: none).
     guard_mm: Real | None = Field(None, gt=0.0)
+    # The MPC plans within this fraction of the velocity limit: the identified model's
+    # velocity state is a per-tick quantity that can read well below the plant's peak
+    # velocity (docs/figures.md, the constrained scenario), a back-off makes up for it.
+    velocity_backoff: Real = Field(1.0, gt=0.0, le=1.0)
     pid_tau_c: Real = Field(0.1, gt=0.0, le=10.0)  # s, closed-loop time constant
     solver: Literal["daqp", "osqp"] = "daqp"
 
@@ -116,6 +120,16 @@ def _box(ctx: RunContext, name: str) -> tuple[float, float]:
     return (-float("inf") if lo is None else lo, float("inf") if hi is None else hi)
 
 
+def _active_line(active: Mapping[str, Any] | None) -> list[str]:
+    """The MPC's active constraints (icpwb.control.mpc.CondensedMPC.active_ticks), if any were."""
+    if not active or not active.get("solves"):
+        return []
+    parts = [f"{name.replace('_', ' ')} {c['horizon']}/{c['first']}"
+             for name, c in active.items() if name != "solves" and c["horizon"]]
+    return [f"active constraints, ticks over the horizon/at the first step, of {active['solves']}: "
+            + (", ".join(parts) or "none")]
+
+
 class TrackingPlugin(ControllerPlugin):
     """What the three kinds share; a subclass names its kind and makes its strategy."""
 
@@ -155,8 +169,8 @@ class TrackingPlugin(ControllerPlugin):
             raise ValueError(f"the identified model has dt={model.dt} s but the controller "
                              f"period is {ctx.period} s")
         shape = reference.shape() if reference is not None else PulseShape()
-        limits = Limits(pos=_box(ctx, "position"), vel=_box(ctx, "velocity"),
-                        u=_box(ctx, "current"))
+        vel = tuple(options.velocity_backoff * v for v in _box(ctx, "velocity"))
+        limits = Limits(pos=_box(ctx, "position"), vel=vel, u=_box(ctx, "current"))
         strategy = self.strategy(model, options, limits, shape, ctx.period)
         timing, rr_ref = (reference.timing, reference.rr_ref_s) if reference else ("seconds", 1.0)
         return self.controller_class(strategy, shape, ctx.period, options.horizon, measurements,
@@ -169,7 +183,8 @@ class TrackingPlugin(ControllerPlugin):
         if not qp.get("p50"):
             return []
         ratio = f" (the tick takes {tick['p50'] / qp['p50']:.2f}x its QP)" if tick.get("p50") else ""
-        return [f"QP solve: p50 {qp['p50']:.1f} us, p99 {qp.get('p99', float('nan')):.1f} us{ratio}"]
+        return [f"QP solve: p50 {qp['p50']:.1f} us, p99 {qp.get('p99', float('nan')):.1f} us{ratio}"] \
+            + _active_line((summary.get("controller") or {}).get("active_ticks"))
 
 
 class PIDPlugin(TrackingPlugin):

@@ -1,9 +1,11 @@
-# The MPC against its constraints: a fast, large pulse (1.6 mm in 20 ms, 80 mm/s on the
-# ramps) against a velocity limit of 40 mm/s and a current limit of 1.5 A, with the
-# offset-free MPC of tracking_offset_free_mpc. The plan rides the velocity and current
-# bounds on every ramp and the position floor between pulses; the summary counts the
-# ticks each constraint was active at the QP's solution (controller.active_ticks) beside
-# the violations counted from the traces (docs/figures.md).
+# The MPC against its constraints: a fast, large pulse (1.6 mm in 20 ms: 80 mm/s on the
+# ramps) against a velocity limit of 60 mm/s and a current limit of 1.0 A, with the
+# offset-free MPC of tracking_offset_free_mpc. The plan rides the current bound and the
+# velocity bounds on the ramps and the position floor between pulses; the summary counts
+# the ticks each constraint was active at the QP's solution (controller.active_ticks)
+# beside the violations counted from the 1 kHz traces. The plan keeps to half the
+# velocity limit (velocity_backoff 0.5): the identified model's velocity state reads
+# about 0.6x the plant's peak velocity (docs/figures.md).
 name: tracking_constrained_mpc
 duration: 30.0
 seed: 1
@@ -26,8 +28,8 @@ plant:
     - Phantom.icp -> Balloon.icp
     - Balloon.volume -> Phantom.balloon_volume
   limits:
-    velocity: {min: -40.0, max: 40.0}   # mm/s
-    current: {min: -1.5, max: 1.5}      # A
+    velocity: {min: -60.0, max: 60.0}   # mm/s
+    current: {min: -1.0, max: 1.0}      # A
   noise:
     Motor.position: 0.002     # mm, encoder
     Phantom.ecg: 0.02         # mV
@@ -38,6 +40,7 @@ controller:
   options:
     model: motor_model_op.json  # about 0.63 mm: icpwb identify scenarios/identify.yaml --about 0.63 --structure spring
     horizon: 15
+    velocity_backoff: 0.5       # the plan's velocity bound: 30 mm/s
     disturbance: input          # B_d = B, C_d = 0 (docs/figures.md: robust where the output form is not)
     observer_poles: [0.1, 0.15, 0.2]
     periodic_memory: true       # d_hat of the last beat, indexed by time since trigger

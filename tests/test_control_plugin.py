@@ -70,7 +70,7 @@ def test_options_defaults_are_todays():
         "model": "m.json", "horizon": 15, "disturbance": "input",
         "observer_poles": (0.1, 0.15, 0.2), "state_poles": (0.5, 0.55), "periodic_memory": True,
         "memory_lag": 2, "memory_gain": 0.5, "memory_on_change": "reshape", "memory_index": "phase",
-        "undershoot_mm": 0.0, "brake_lead_s": 0.006, "guard_mm": None, "pid_tau_c": 0.1,
+        "undershoot_mm": 0.0, "brake_lead_s": 0.006, "guard_mm": None, "velocity_backoff": 1.0, "pid_tau_c": 0.1,
         "solver": "daqp"}
     with pytest.raises(ValidationError):
         o.horizon = 20  # frozen
@@ -82,7 +82,8 @@ def test_options_defaults_are_todays():
     {"state_poles": [0.5, 1.0]}, {"state_poles": [-1.0, 0.5]}, {"periodic_memory": "yes"},
     {"memory_lag": -1}, {"memory_gain": 0.0}, {"memory_gain": 1.5}, {"pid_tau_c": math.inf},
     {"pid_tau_c": 0.0}, {"solver": "gurobi"}, {"memory_on_change": "reset"},
-    {"undershoot_mm": -0.1}, {"brake_lead_s": 1.0}, {"guard_mm": 0.0}])
+    {"undershoot_mm": -0.1}, {"brake_lead_s": 1.0}, {"guard_mm": 0.0},
+    {"velocity_backoff": 0.0}, {"velocity_backoff": 1.5}])
 def test_bad_options_are_refused_at_their_key(bad):
     with pytest.raises(ValidationError) as err:
         MPCPlugin.options_model.model_validate({"model": "m.json"} | bad)
