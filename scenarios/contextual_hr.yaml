@@ -1,11 +1,12 @@
 # The paper's future work: reference learning over the heart rate (contextual BO), where
 # the rate can matter. CGP-UCB (Krause and Ong 2011) learns J over (delay, magnitude,
-# heart rate) at 60 and at 150 BPM, with delays reaching into diastole (up to 0.35 s: at
-# 60 BPM systole ends near 0.3 s; at 150 BPM a pulse longer than the 0.4 s beat swallows
-# the next trigger) and a mean term that bites (energy: mean_rise, lambda = 1: one % of
-# mean rise costs as much as one unit of amplification). The learnt model then
-# recommends the pulse, with no further iteration, at 120 and 90 BPM, rates it never saw.
-# The learning controller sets the phantom's heart rate (role heart_rate), as an
+# heart rate) at 60 and at 150 BPM, with a mean term that bites (energy: mean_rise,
+# lambda = 1: one % of mean rise costs as much as one unit of amplification) and delays
+# up to 0.22 s, whose pulse (peak 0.28-0.32 s after the R peak) lies in diastole at 120
+# and 150 BPM (ejection ends near 0.29 and 0.23 s there) and still ends inside the
+# 0.4 s beat at 150 BPM, so that no pulse swallows the next trigger. The learnt model
+# then recommends the pulse, with no further iteration, at 120 and 90 BPM, rates it never
+# saw. The learning controller sets the phantom's heart rate (role heart_rate), as an
 # experimenter sets a phantom's rate; each stage measures its own resting baseline
 # first. Every stage is also run with theta* of the 60 BPM stage, what a non-contextual
 # learner would use (summary: learning.evaluation; docs/figures.md).
@@ -56,7 +57,7 @@ reference:
   fall_s: 0.06
   magnitude_mm: 1.0           # the learning layer sets delay and magnitude
   neg_magnitude_mm: 0.0
-  down_s: 0.05
+  down_s: 0.0                 # no negative dip: the pulse ends 0.16 s after its delay
 output: {dir: ../runs}
 learning:
   learner: cgp_ucb          # GP over (delay, magnitude, heart rate); UCB maximised at the current rate
@@ -65,7 +66,7 @@ learning:
   beta: 2.0
   cost_lambda: 1.0
   energy: mean_rise         # E = (a0 r)^2, r the mean rise [%] (icpwb.learning.cost)
-  delay_s: [0.0, 0.35]
+  delay_s: [0.0, 0.22]
   magnitude_mm: [0.2, 1.25]
   heart_rate_bpm: [40, 160] # scales the GP's heart-rate input
   periods: 5

@@ -1,7 +1,7 @@
 # lambda's effect on the learnt pulse: modulation_90bpm with J's mean term read as the
 # mean rise in % (energy: mean_rise, J / a0^2 = -(A - 2)^2 - lambda r^2), one learning
 # run per lambda. `icpwb batch scenarios/lambda_tradeoff_90bpm.yaml`, then
-# `python scripts/lambda_tradeoff.py runs/lambda_tradeoff_90bpm` draws the trade-off
+# `python scripts/lambda_tradeoff.py runs/lambda_tradeoff_90bpm --out DIR` draws the trade-off
 # curve (amplification against mean rise, one point per lambda; docs/figures.md).
 name: lambda_tradeoff_90bpm
 duration: 600.0           # s at most: the run ends when learning is done

@@ -1,7 +1,7 @@
 """The cost's trade-off curve: final amplification against mean rise, one point per lambda.
 
     icpwb batch scenarios/lambda_tradeoff_90bpm.yaml
-    python scripts/lambda_tradeoff.py runs/lambda_tradeoff_90bpm --out docs/img
+    python scripts/lambda_tradeoff.py runs/lambda_tradeoff_90bpm --out runs/lambda_tradeoff_90bpm
 
 Reads the batch folder's batch.csv (swept `learning.cost_lambda`, and `seed` if swept),
 prints a markdown table (per lambda: median and range over the seeds of the final

@@ -27,22 +27,36 @@ def run(fmu_dir, tmp_path_factory):
     return run_scenario(load_scenario(SCENARIO_DIR / "contextual_hr.yaml"), out)
 
 
-def test_every_evaluation_entry_doubles_the_amplitude_without_raising_the_mean(run):
+def _score(amplification: float, rise_pct: float, lam: float = 1.0) -> float:
+    """The scenario's cost on a stage's figures: J / a0^2 = -(A - 2)^2 - lambda r^2."""
+    return -(amplification - 2.0) ** 2 - lam * rise_pct ** 2
+
+
+def test_the_context_pays_at_a_rate_never_trained(run):
     assert run["status"] == "complete" and run["learning"]["complete"]
     entries = run["learning"]["evaluation"]
-    assert [e["label"] for e in entries] == ["train 60 BPM", "train 120 BPM", "unseen 90 BPM",
-                                             "ramp 75-105 BPM"]
+    assert [e["label"] for e in entries] == ["train 60 BPM", "train 150 BPM", "unseen 120 BPM",
+                                             "unseen 90 BPM"]
+    assert [e["trained"] for e in entries] == [True, True, False, False]
+    assert [e["extra_iterations"] for e in entries] == [0, 0, 0, 0]  # truly unseen
+    assert run["learning"]["iterations"] == 36  # 20 + 16, none at the evaluated rates
+    by = {e["label"]: e for e in entries}
+    for label, rate in (("unseen 120 BPM", 120.0), ("unseen 90 BPM", 90.0)):
+        lo, hi = by[label]["heart_rate_bpm"]
+        assert rate - 3 < lo <= hi < rate + 3, label  # every beat pulsed: no trigger swallowed
+    # the rate matters: theta* of 60 BPM raises the mean over 3x more at 150 BPM
+    assert by["train 150 BPM"]["non_contextual_max_mean_increase_pct"] > \
+        3 * by["train 60 BPM"]["non_contextual_max_mean_increase_pct"]
+    # at 120 BPM, never trained, the recommended pulse beats theta*(60 BPM) on the cost:
+    # a smaller pulse with a lower mean rise
+    u = by["unseen 120 BPM"]
+    ours = _score(u["amplification"], u["max_mean_increase_pct"])
+    theirs = _score(u["non_contextual_amplification"], u["non_contextual_max_mean_increase_pct"])
+    assert ours > theirs + 0.2, (ours, theirs)
+    assert u["max_mean_increase_pct"] < u["non_contextual_max_mean_increase_pct"] - 0.3
+    assert u["magnitude_mm"][1] < run["learning"]["theta_first"]["magnitude_mm"]
     for e in entries:
-        assert e["amplification"] == pytest.approx(2.0, abs=0.1), e
-        assert e["max_mean_increase_pct"] <= 1.5, e
-        assert "non_contextual_amplification" in e  # theta* of the 60 BPM stage, beside it
-    unseen = [e for e in entries if not e["trained"]]
-    lo, hi = unseen[0]["heart_rate_bpm"]
-    assert 88 < lo <= hi < 92  # a constant rate between the trained ones
-    lo, hi = unseen[1]["heart_rate_bpm"]
-    assert hi - lo >= 20  # a ramp of at least 20 BPM, measured from the beats
-    assert run["learning"]["iterations"] <= 45
-    assert [e["extra_iterations"] for e in entries] == [0, 0, 5, 0]  # at most 5 where unseen
+        assert 0.0 <= e["delay_s"][0] <= e["delay_s"][1] <= 0.22, e
     assert all(v == 0 for v in run["constraint_violations"].values()), run["constraint_violations"]
 
 
@@ -50,8 +64,8 @@ def test_the_loop_sets_the_rate_at_most_as_fast_as_the_slew(run):
     with h5py.File(run["run_file"]) as f:
         t, hr = f["controller/time"][:], f["controller/command.Phantom.heart_rate"][:]
     steps = np.abs(np.diff(hr)) / np.diff(t)
-    assert hr[0] == 60.0 and hr.max() == 120.0
-    assert steps.max() <= 3.0 + 1e-6  # BPM/s: the slew, and the 30 BPM/20 s ramp is slower
+    assert hr[0] == 60.0 and hr.max() == 150.0
+    assert steps.max() <= 3.0 + 1e-6  # BPM/s: the slew
 
 
 def test_the_entries_and_the_figure_come_back_from_the_file(run, tmp_path):
