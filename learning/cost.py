@@ -1,4 +1,4 @@
-"""The reference-learning cost (paper eq. bo_cost) of one beat, in three readings.
+"""The reference-learning cost (paper eq. bo_cost) of one beat, in four readings.
 
     J(theta) = -(p_amp - p_amp_ref)^2 - lambda * E
 
@@ -21,7 +21,8 @@ which E:
 * ``mean_rise``: the mean's rise in % of the baseline mean, weighed in units of the
   baseline amplitude (`mean_rise_energy`), so that J / a0^2 = -(A - 2)^2 - lambda r^2
   with A the amplification and r the rise [%]: lambda is dimensionless and the same at
-  every rate and phantom. The scenarios' default (docs/figures.md, the trade-off curve).
+  every rate and phantom. The learning plug-in's default (docs/figures.md: the trade-off
+  curve, lambda 0.1).
 """
 from __future__ import annotations
 
