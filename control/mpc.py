@@ -13,10 +13,11 @@ only on (A, B, N) is built once; a tick updates the linear term and the constrai
 bounds and calls DAQP (a dual active-set solver for small dense QPs) warm-started from
 the previous active set, through its set-up-once `daqp.Model`.
 
-Each solve also counts which constraints hold with equality at its solution
-(`ACTIVE`, `active_ticks`): a family is active at a tick when any of its rows over the
-horizon lies on its bound, read from the solution and the bounds (solver-independent),
-and `applied` counts the ticks whose first input u_0 lies on the input box.
+With `count_active` set, each solve also counts which constraints hold with equality
+at its solution (`ACTIVE`, `active_ticks`): a family is active at a tick when any of its
+rows over the horizon lies on its bound, read from the solution and the bounds
+(solver-independent); `first` counts the ticks at which its first row (u_0, or the
+state x_1 after it) is. Off by default: it costs about half a QP solve a tick.
 """
 from __future__ import annotations
 
@@ -108,8 +109,16 @@ class CondensedMPC:
         self.failures = 0
         self.solve_ns: list[int] = []
         self.last_u = np.zeros(N)
+        self.count_active = False
         self._active = np.zeros((len(ACTIVE), 2), dtype=np.int64)
-        self._rows = np.zeros(4 * N)
+        # The gap to each bound as one product: [I; -I; +-Ac] z less the bounds, >= -tol
+        # where active; each state row has one finite side (upper for +1, lower for -1).
+        sign = np.concatenate([np.ones(N), -np.ones(N), np.ones(N), -np.ones(N)])
+        eye_u = np.hstack([np.eye(N), np.zeros((N, 2 * N))])
+        self._gap_m = np.vstack([eye_u, -eye_u, sign[:, None] * self.Ac])
+        self._upper_row = sign > 0
+        self._gap = np.zeros(6 * N)
+        self._bound = np.zeros(6 * N)
         self._setup = False
         if solver == "daqp":
             if daqp is None:
@@ -197,7 +206,8 @@ class CondensedMPC:
             self.last_u = np.append(self.last_u[1:], 0.0)
             return float(np.clip(self.last_u[0], *self.limits.u)), int(status)
         self.last_u[:] = z[: self.N]
-        self._count_active(z)
+        if self.count_active:
+            self._count_active(z)
         return float(z[0]), int(status)
 
     def _count_active(self, z: np.ndarray, tol: float = 1e-6) -> None:
@@ -205,19 +215,17 @@ class CondensedMPC:
         rows' units, mm, mm/s, A) is far above the solvers' 1e-8..1e-12 residuals and far
         below any margin the plan keeps on purpose."""
         N, g = self.N, 3 * self.N
-        lo_u, hi_u = self.limits.u
-        np.dot(self.Ac, z, out=self._rows)
-        rows, bu, bl = self._rows, self.bu[g:], self.bl[g:]
-        u = z[:N]
-        hits = (u >= hi_u - tol, u <= lo_u + tol,
-                rows[:N] >= bu[:N] - tol, rows[N:2 * N] <= bl[N:2 * N] + tol,
-                rows[2 * N:3 * N] >= bu[2 * N:3 * N] - tol, rows[3 * N:] <= bl[3 * N:] + tol)
-        for k, hit in enumerate(hits):
-            self._active[k, 0] += hit.any()
-            self._active[k, 1] += hit[0]  # u_0, or the state after it (i = 1)
+        b = self._bound
+        b[:N], b[N:2 * N] = self.limits.u[1], -self.limits.u[0]
+        np.copyto(b[2 * N:], np.where(self._upper_row, self.bu[g:], np.negative(self.bl[g:])))
+        np.dot(self._gap_m, z, out=self._gap)
+        hit = (self._gap >= b - tol).reshape(6, N)
+        self._active[:, 0] += hit.any(axis=1)
+        self._active[:, 1] += hit[:, 0]  # u_0, or the state x_1 after it
 
     def active_ticks(self) -> dict:
-        """Per constraint family, the successful solves at which it was active somewhere
+        """Per constraint family (counted with `count_active` set), the successful solves
+        at which it was active somewhere
         over the horizon (`horizon`) and at the first step (`first`: the applied u_0, or
         the predicted state x_1 it leads to)."""
         out = {name: {"horizon": int(n[0]), "first": int(n[1])}

@@ -78,6 +78,9 @@ class TrackingOptions(_Section):
     # velocity state is a per-tick quantity that can read well below the plant's peak
     # velocity (docs/figures.md, the constrained scenario), a back-off makes up for it.
     velocity_backoff: Real = Field(1.0, gt=0.0, le=1.0)
+    # MPCs: count the ticks each constraint is active at the QP's solution (summary:
+    # controller.active_ticks); off by default, it costs about half a QP solve a tick.
+    count_active: StrictBool = False
     pid_tau_c: Real = Field(0.1, gt=0.0, le=10.0)  # s, closed-loop time constant
     solver: Literal["daqp", "osqp"] = "daqp"
 
@@ -172,6 +175,8 @@ class TrackingPlugin(ControllerPlugin):
         vel = tuple(options.velocity_backoff * v for v in _box(ctx, "velocity"))
         limits = Limits(pos=_box(ctx, "position"), vel=vel, u=_box(ctx, "current"))
         strategy = self.strategy(model, options, limits, shape, ctx.period)
+        if options.count_active and hasattr(strategy, "mpc"):
+            strategy.mpc.count_active = True
         timing, rr_ref = (reference.timing, reference.rr_ref_s) if reference else ("seconds", 1.0)
         return self.controller_class(strategy, shape, ctx.period, options.horizon, measurements,
                                      actuator, timing, rr_ref)

@@ -279,7 +279,12 @@ class MPCStrategy(_DeviationMPC):
 
     def summary(self) -> dict:
         return {"qp_failures": self.mpc.failures, "qp_timing_us": self.mpc.timing_us(),
-                "active_ticks": self.mpc.active_ticks()}
+                **_active_ticks(self.mpc)}
+
+
+def _active_ticks(mpc) -> dict:
+    """The summary's `active_ticks` where the MPC counts its active constraints."""
+    return {"active_ticks": mpc.active_ticks()} if mpc.count_active else {}
 
 
 class OffsetFreeStrategy(_DeviationMPC):
@@ -385,7 +390,7 @@ class OffsetFreeStrategy(_DeviationMPC):
     def summary(self) -> dict:
         conv = self.memory.convergence
         return {"qp_failures": self.mpc.failures, "qp_timing_us": self.mpc.timing_us(),
-                "active_ticks": self.mpc.active_ticks(), "disturbance_model": self.dm.kind,
+                **_active_ticks(self.mpc), "disturbance_model": self.dm.kind,
                 "periodic_memory": self.periodic, "detectability_sv": self.detect_sv,
                 "guard_trips": self.guard_trips, "memory_resamples": self.memory.resamples,
                 "last_convergence_mm": conv if np.isfinite(conv) else None}

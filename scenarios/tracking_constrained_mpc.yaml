@@ -41,6 +41,7 @@ controller:
     model: motor_model_op.json  # about 0.63 mm: icpwb identify scenarios/identify.yaml --about 0.63 --structure spring
     horizon: 15
     velocity_backoff: 0.5       # the plan's velocity bound: 30 mm/s
+    count_active: true          # summary: controller.active_ticks
     disturbance: input          # B_d = B, C_d = 0 (docs/figures.md: robust where the output form is not)
     observer_poles: [0.1, 0.15, 0.2]
     periodic_memory: true       # d_hat of the last beat, indexed by time since trigger

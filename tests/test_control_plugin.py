@@ -15,7 +15,7 @@ import pytest
 from pydantic import ValidationError
 
 from icpwb.control.model import IdentifiedModel
-from icpwb.control.mpc import ACTIVE, Limits
+from icpwb.control.mpc import Limits
 from icpwb.control.plugin import MPCPlugin, OffsetFreeMPCPlugin, PIDPlugin, ReferenceSpec
 from icpwb.control.reference import PulseShape
 from icpwb.control.tracking import (Floor, MPCStrategy, OffsetFreeStrategy, PIDStrategy,
@@ -70,7 +70,8 @@ def test_options_defaults_are_todays():
         "model": "m.json", "horizon": 15, "disturbance": "input",
         "observer_poles": (0.1, 0.15, 0.2), "state_poles": (0.5, 0.55), "periodic_memory": True,
         "memory_lag": 2, "memory_gain": 0.5, "memory_on_change": "reshape", "memory_index": "phase",
-        "undershoot_mm": 0.0, "brake_lead_s": 0.006, "guard_mm": None, "velocity_backoff": 1.0, "pid_tau_c": 0.1,
+        "undershoot_mm": 0.0, "brake_lead_s": 0.006, "guard_mm": None, "velocity_backoff": 1.0, "count_active": False,
+        "pid_tau_c": 0.1,
         "solver": "daqp"}
     with pytest.raises(ValidationError):
         o.horizon = 20  # frozen
@@ -83,7 +84,7 @@ def test_options_defaults_are_todays():
     {"memory_lag": -1}, {"memory_gain": 0.0}, {"memory_gain": 1.5}, {"pid_tau_c": math.inf},
     {"pid_tau_c": 0.0}, {"solver": "gurobi"}, {"memory_on_change": "reset"},
     {"undershoot_mm": -0.1}, {"brake_lead_s": 1.0}, {"guard_mm": 0.0},
-    {"velocity_backoff": 0.0}, {"velocity_backoff": 1.5}])
+    {"velocity_backoff": 0.0}, {"velocity_backoff": 1.5}, {"count_active": 1}])
 def test_bad_options_are_refused_at_their_key(bad):
     with pytest.raises(ValidationError) as err:
         MPCPlugin.options_model.model_validate({"model": "m.json"} | bad)
@@ -161,8 +162,7 @@ def test_build_takes_channels_from_the_roles(tmp_path):
     assert c.dt == DT and c.shape.magnitude_mm == 0.5
     assert c.summary() == {"kind": "offset_free_mpc", "beats": 0, "triggers_ignored": 0,
                            "horizon": 15, "pulse_timing": "seconds", "qp_failures": 0,
-                           "qp_timing_us": {}, "active_ticks": {
-                               **{name: {"horizon": 0, "first": 0} for name in ACTIVE}, "solves": 0},
+                           "qp_timing_us": {},
                            "disturbance_model": "input", "memory_resamples": 0,
                            "periodic_memory": True,
                            "detectability_sv": pytest.approx(_input_form_sv(MODEL), rel=1e-12),

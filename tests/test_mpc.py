@@ -195,6 +195,7 @@ def test_active_set_counts_match_a_simulation_of_the_solution():
     N = 15
     lim = Limits(pos=(0.0, 2.6), vel=(-40.0, 40.0), u=(-0.3, 0.3))  # u: up to 75 mm/s
     mpc = CondensedMPC(A, B, N, lim)
+    mpc.count_active = True
     rng = np.random.default_rng(3)
     expected = np.zeros((6, 2), dtype=int)
     for _ in range(80):
@@ -218,6 +219,7 @@ def test_active_set_counts_match_a_simulation_of_the_solution():
 def test_no_active_constraint_inside_a_loose_box():
     A, B = model()
     mpc = CondensedMPC(A, B, 15, Limits(pos=(-100.0, 100.0), vel=(-1e4, 1e4), u=(-1e3, 1e3)))
+    mpc.count_active = True
     mpc.solve(np.array([0.63, 0.0]), np.full(15, 0.7))
     counts = mpc.active_ticks()
     assert counts["solves"] == 1
