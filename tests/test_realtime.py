@@ -186,6 +186,7 @@ def test_watch_once_on_a_finished_file_shows_its_traces_and_reference(fmu_dir, t
     np.testing.assert_array_equal(frame.icp[0], t[keep])
     np.testing.assert_array_equal(frame.icp[1], icp[keep])
     assert frame.reference[1].size == 100 and np.all(frame.reference[1] == 1.2)  # Hold's target
+    np.testing.assert_array_equal(frame.reference[1], ref[-100:])  # the file's last second
     assert frame.icp_unit == "mmHg" and frame.position_unit == "mm"
 
 
