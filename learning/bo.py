@@ -17,8 +17,10 @@ scikit-learn (0.8 s to import), nor runs their generic kernel code (most of each
 from __future__ import annotations
 
 import contextlib
+import math
 import warnings
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import lapack, solve_triangular
@@ -33,6 +35,42 @@ LENGTH0, LENGTH_BOUNDS = 0.3, (0.05, 5.0)
 NOISE0, NOISE_BOUNDS = 1e-3, (1e-6, 1e0)
 JITTER = 1e-10  # GaussianProcessRegressor's alpha, added to the diagonal
 N_RESTARTS = 1  # random restarts of the marginal-likelihood search
+
+
+@dataclass(frozen=True)
+class DimensionSettings:
+    """GP-UCB settings for a d-dimensional theta (see `dimension_settings`)."""
+    beta: float
+    n_random: int
+    length_bounds: tuple[float, float]
+    n_candidates: int
+    local_fraction: float
+
+
+def dimension_settings(d: int) -> DimensionSettings:
+    """The settings GP-UCB uses for d free parameters where the scenario gives none.
+
+    d <= 2 is the paper's setting (beta 2, 5 random points, length scales 0.05-5 of the
+    box, 2000 uniform candidates), bit for bit. Above 2 dimensions:
+    * random points 2d + 1: the GP's marginal-likelihood search fits d + 2
+      hyperparameters; with fewer points than that it cannot tell a short length scale
+      from noise, and the first GP steps are then no better than random ones;
+    * beta grows as sqrt(d/2): the confidence width of Srinivas et al. (2010, Theorem 1)
+      is sqrt(2 log(|D| t^2 pi^2 / 6 delta)), and log |D| of a discretised box grows
+      linearly with d; scaled so that d = 2 keeps the paper's 2;
+    * the length-scale lower bound rises to 0.1 of the box: 13 random points in 6-D are
+      about 0.65 apart (n^(-1/d)), and a length scale far below the data's spacing lets
+      the GP explain each beat's noise by a spike, after which UCB only samples spikes;
+    * the acquisition optimiser (random sampling, as skopt's `sampling`) uses 10000
+      uniform candidates plus a quarter more drawn around the best point told so far
+      (Gaussian, 0.1 of the box): uniform candidates alone lie 0.2 apart in 6-D, too
+      coarse to refine an optimum that is narrower than that in some direction.
+    """
+    if d < 1:
+        raise ValueError(f"theta needs at least one dimension, got {d}")
+    if d <= 2:
+        return DimensionSettings(2.0, 5, LENGTH_BOUNDS, 2000, 0.0)
+    return DimensionSettings(2.0 * math.sqrt(d / 2.0), 2 * d + 1, (0.1, LENGTH_BOUNDS[1]), 10000, 0.25)
 
 
 def make_gp(n_dims: int, seed: int):
@@ -126,10 +164,11 @@ class FastGP:
     """make_gp's GP (normalize_y, one random restart seeded with `seed`) for inputs in
     [0, 1]^d: fit and predict give skopt's numbers without its machinery."""
 
-    def __init__(self, n_dims: int, seed: int):
+    def __init__(self, n_dims: int, seed: int, length_bounds: tuple[float, float] = LENGTH_BOUNDS):
         self.seed = seed
-        self.theta0 = np.log(np.hstack([SIGNAL0, [LENGTH0] * n_dims, NOISE0]))
-        self.bounds = np.log(np.vstack([SIGNAL_BOUNDS, *[LENGTH_BOUNDS] * n_dims, NOISE_BOUNDS]))
+        self.length_bounds = length_bounds
+        self.theta0 = np.log(np.hstack([SIGNAL0, [np.clip(LENGTH0, *length_bounds)] * n_dims, NOISE0]))
+        self.bounds = np.log(np.vstack([SIGNAL_BOUNDS, *[length_bounds] * n_dims, NOISE_BOUNDS]))
         self.theta: np.ndarray | None = None
 
     def _search(self, objective, theta0: np.ndarray) -> tuple[np.ndarray, float]:
@@ -217,11 +256,15 @@ class UCBOptimizer:
     data change); ask and posterior reuse that fit."""
 
     def __init__(self, bounds: list[tuple[float, float]], beta: float = 2.0, n_random: int = 5,
-                 seed: int = 0, n_candidates: int = 2000):
+                 seed: int = 0, n_candidates: int = 2000,
+                 length_bounds: tuple[float, float] = LENGTH_BOUNDS, local_fraction: float = 0.0):
+        """local_fraction: extra candidates, as a fraction of n_candidates, drawn around
+        the best point told (0: skopt's uniform sampling only)."""
         self.bounds, self.beta, self.n_random, self.n_candidates = bounds, beta, n_random, n_candidates
+        self.local_fraction = local_fraction
         self.space = _Box(bounds)
         self.rng = np.random.RandomState(seed)  # initial points and candidates, as skopt
-        self.gp = FastGP(len(bounds), seed)
+        self.gp = FastGP(len(bounds), seed, length_bounds)
         self.model: FastGP | None = None  # the fit of the last tell
         self.next_x: list[float] | None = None
         self.X: list[list[float]] = []
@@ -251,8 +294,14 @@ class UCBOptimizer:
     def _fit_and_acquire(self) -> None:
         """Fit the GP to (X, -J) and pick the LCB minimiser among fresh random candidates."""
         y = [-j for j in self.J]
-        self.model = FastGP(len(self.bounds), self.gp.seed).fit(self.space.transform(self.X), y)
+        self.model = FastGP(len(self.bounds), self.gp.seed, self.gp.length_bounds).fit(
+            self.space.transform(self.X), y)
         cand = self.space.transform(self.space.rvs(self.n_candidates, self.rng))
+        n_local = int(round(self.local_fraction * self.n_candidates))
+        if n_local:
+            best = self.space.transform(self.best[0])
+            local = np.clip(best + 0.1 * self.rng.standard_normal((n_local, len(self.bounds))), 0.0, 1.0)
+            cand = np.vstack([cand, local])
         mu, std = self.model.predict(cand, return_std=True)
         best = np.clip(cand[np.argmin(mu - self.beta * std)], 0.0, 1.0)
         self.next_x = self.space.inverse_transform(best.reshape(1, -1))[0]
@@ -276,6 +325,9 @@ class UCBOptimizer:
             return None
         gx, gy = np.meshgrid(grid_x, grid_y)
         pts = np.column_stack([gx.ravel(), gy.ravel()])
+        if len(self.bounds) > 2:  # a slice through the best point, its other parameters held
+            rest = np.broadcast_to(np.asarray(self.best[0][2:], float), (len(pts), len(self.bounds) - 2))
+            pts = np.column_stack([pts, rest])
         with _one_blas_thread():
             mu, sd = self.model.predict(self.space.transform(pts), return_std=True)
         mean, std = -mu.reshape(gx.shape), sd.reshape(gx.shape)  # back to J

@@ -15,14 +15,94 @@ which E:
   the optimum lies below doubling by construction (A* ~ 2 a0 / (1 + k)).
 * ``mean_shift``: E = (p_mean - p_mean_base)^2, the paper's stated aim penalised
   directly: the mean may not rise, the amplitude is free. The scenarios' default.
+
+Waveform targets (`Target`, the scenario's `learning.targets`) generalise the amplitude
+term to a weighted set of squared errors, each in its metric's own unit:
+
+    J = -sum_k w_k (m_k - r_k)^2 - lambda * E
+
+* ``p2p``: peak-to-peak [mmHg], r = value x the baseline's (value 2: the paper's term);
+* ``amp``: first-harmonic amplitude AMP [mmHg] (icpwb.cosim.results.waveform), r = value
+  x the baseline's AMP;
+* ``p2_p1``: the ratio of the tidal to the percussion peak [1], r = value (absolute). A
+  beat where P1 or P2 is not found scores as if off by `MISSING_RATIO_ERROR`.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from dataclasses import dataclass
+
 from icpwb.cosim.results.beats import mean_and_amplitude
+from icpwb.cosim.results.waveform import first_harmonic_amplitude, p2_p1_ratio
 
 ENERGIES = ("sum", "mean", "mean_shift")
+METRICS = ("p2p", "amp", "p2_p1")
+RELATIVE = ("p2p", "amp")  # targets in multiples of the baseline's value
+# A lost P1/P2 must cost more than any ratio the pulse reaches (0.5-2 here), or the
+# optimiser learns to erase the peaks instead of shaping them.
+MISSING_RATIO_ERROR = 1.0
+
+
+@dataclass(frozen=True)
+class Target:
+    """One waveform term: metric, target value (relative for p2p/amp) and weight."""
+    metric: str
+    value: float
+    weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.metric not in METRICS:
+            raise ValueError(f"target metric must be one of {', '.join(METRICS)}, got '{self.metric}'")
+        if not (np.isfinite(self.value) and self.value > 0):
+            raise ValueError(f"target {self.metric}: value must be a finite number > 0, got {self.value}")
+        if not (np.isfinite(self.weight) and self.weight > 0):
+            raise ValueError(f"target {self.metric}: weight must be a finite number > 0, got {self.weight}")
+
+
+PAPER_TARGETS = (Target("p2p", 2.0),)  # -(p2p - 2 p2p_base)^2: eq. bo_cost
+
+
+def beat_amp(p: np.ndarray, dt: float) -> float:
+    """AMP [mmHg] of one beat's samples p taken every dt seconds (the beat is len(p)*dt long)."""
+    p = np.asarray(p, float)
+    t = np.arange(p.size) * dt
+    return first_harmonic_amplitude(t, p, 0.0, p.size * dt)
+
+
+def beat_metrics(p: np.ndarray, dt: float) -> dict[str, float]:
+    """The waveform metrics of one beat (samples from its trigger): p2p, amp, p2_p1, mean."""
+    p = np.asarray(p, float)
+    mean, p2p = mean_and_amplitude(p)
+    return {"mean": mean, "p2p": p2p, "amp": beat_amp(p, dt), "p2_p1": p2_p1_ratio(p)}
+
+
+def target_error(target: Target, measured: float, baseline: float) -> float:
+    """m_k - r_k of one term (baseline: the metric's baseline value, used by p2p/amp)."""
+    ref = target.value * baseline if target.metric in RELATIVE else target.value
+    if not np.isfinite(measured):
+        if target.metric == "p2_p1":
+            return MISSING_RATIO_ERROR
+        raise ValueError(f"target {target.metric}: the beat's value is not finite")
+    return float(measured) - ref
+
+
+def waveform_term(targets, measured: dict[str, float], baseline: dict[str, float]) -> float:
+    """sum_k w_k (m_k - r_k)^2 over the targets."""
+    return float(sum(t.weight * target_error(t, measured[t.metric], baseline.get(t.metric, np.nan)) ** 2
+                     for t in targets))
+
+
+def energy_term(p: np.ndarray, mean: float, baseline_mean: float, energy: str) -> float:
+    """E of the cost (see the module docstring)."""
+    dev = p - baseline_mean
+    if energy == "sum":
+        return float(np.dot(dev, dev))
+    if energy == "mean":
+        return float(np.dot(dev, dev)) / p.size
+    if energy == "mean_shift":
+        return (mean - baseline_mean) ** 2
+    raise ValueError(f"energy must be one of {', '.join(ENERGIES)}, got '{energy}'")
 
 
 def amplification(amp_mmHg: float, baseline_amp_mmHg: float) -> float:
@@ -37,18 +117,20 @@ def mean_rise_pct(mean_mmHg: float, baseline_mean_mmHg: float) -> float:
 
 def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 1.0,
          energy: str = "mean_shift") -> float:
-    """J of one beat (to be maximised)."""
+    """J of one beat (to be maximised), the paper's amplitude term."""
     p = np.asarray(p, float)
     if p.size < 2:
         raise ValueError("a beat needs at least two ICP samples")
     mean, amp = mean_and_amplitude(p)
-    dev = p - baseline_mean
-    if energy == "sum":
-        e = float(np.dot(dev, dev))
-    elif energy == "mean":
-        e = float(np.dot(dev, dev)) / p.size
-    elif energy == "mean_shift":
-        e = (mean - baseline_mean) ** 2
-    else:
-        raise ValueError(f"energy must be one of {', '.join(ENERGIES)}, got '{energy}'")
-    return -(amp - amp_ref) ** 2 - lam * e
+    return -(amp - amp_ref) ** 2 - lam * energy_term(p, mean, baseline_mean, energy)
+
+
+def target_cost(p: np.ndarray, dt: float, targets, baseline: dict[str, float], lam: float = 1.0,
+                energy: str = "mean_shift", measured: dict[str, float] | None = None) -> float:
+    """J of one beat with waveform targets; baseline holds the baseline's mean, p2p and amp.
+    `measured`: the beat's `beat_metrics`, when the caller has them already."""
+    p = np.asarray(p, float)
+    if p.size < 2:
+        raise ValueError("a beat needs at least two ICP samples")
+    m = beat_metrics(p, dt) if measured is None else measured
+    return -waveform_term(targets, m, baseline) - lam * energy_term(p, m["mean"], baseline["mean"], energy)

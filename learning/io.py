@@ -53,6 +53,11 @@ class IterationRow:
     end_s: float = col("s", NAN)
     amp_mmHg: float = col("mmHg", NAN)
     mean_mmHg: float = col("mmHg", NAN)
+    # the rest of the pulse applied (learnt or the scenario's reference)
+    rise_s: float = col("s", NAN)
+    up_s: float = col("s", NAN)
+    fall_s: float = col("s", NAN)
+    neg_magnitude_mm: float = col("mm", NAN)
 
 
 @dataclass
@@ -178,13 +183,18 @@ def has_learning(f: h5py.File) -> bool:
 def read_table(f: h5py.File, table: type) -> Any:
     """`table` (a row class) holding one array per column, cut to the columns' common
     length (a live or killed file may have them a row apart); None when the table or a
-    column is missing."""
+    column without a default is missing (one with a default, added to the table after the
+    file was written, reads as its default)."""
     group = f.get(table.PATH)
-    names = [name for name, _ in columns(table)]
-    if not isinstance(group, h5py.Group) or any(name not in group for name in names):
+    if not isinstance(group, h5py.Group):
+        return None
+    defaults = {fl.name: fl.default for fl in fields(table) if fl.default is not MISSING}
+    names = [name for name, _ in columns(table) if name in group]
+    if any(name not in group and name not in defaults for name, _ in columns(table)) or not names:
         return None
     n = min(len(group[name]) for name in names)
-    return table(**{name: np.asarray(group[name][:n], float) for name in names})
+    return table(**{name: np.asarray(group[name][:n], float) if name in group
+                    else np.full(n, float(defaults[name])) for name, _ in columns(table)})
 
 
 def read_info(f: h5py.File) -> Info:

@@ -24,7 +24,7 @@ import numpy as np
 from icpwb.cosim.results.beats import mean_and_amplitude
 from icpwb.cosim.plugins import BeatView, Controller, LearnableController, Learner, ResultSink
 
-from .cost import amplification, cost, mean_rise_pct
+from .cost import PAPER_TARGETS, amplification, beat_metrics, mean_rise_pct, target_cost
 from .io import IterationRow, LearningWriter, NullSink, PeriodRow, PosteriorRow
 
 @dataclass
@@ -51,6 +51,10 @@ class LearningController(Controller):
         self.references = dict(getattr(tracking, "references", None) or {})
         self.n_track_log = len(tracking.log_channels)
         self.skip, self.rest_periods = skip_periods, rest_periods
+        # theta's names and the cost's waveform terms (a learning section without them:
+        # the paper's two parameters and amplitude term)
+        self.names = tuple(getattr(options, "free_parameters", lambda: ("delay_s", "magnitude_mm"))())
+        self.targets = getattr(options, "cost_targets", lambda: PAPER_TARGETS)()
         self.grid_x = np.linspace(*options.delay_s, grid[0])
         self.grid_y = np.linspace(*options.magnitude_mm, grid[1])
         self.base_shape = tracking.shape
@@ -71,9 +75,13 @@ class LearningController(Controller):
         self.baseline_means: list[float] = []
         self.baseline_amps: list[float] = []
         self.base_mean = self.base_amp = float("nan")
+        self.baseline_shape: dict[str, list[float]] = {"amp": [], "p2_p1": []}
+        self.base_amp1 = self.base_p2_p1 = float("nan")
         self.iterations: list[Iteration] = []
         self.final_means: list[float] = []
         self.final_amps: list[float] = []
+        self.final_shape: dict[str, list[float]] = {"amp": [], "p2_p1": []}
+        self.rest_means: list[float] = []
         self.final_settle = 0
         self.gp_s = 0.0
         self.finished = False
@@ -82,7 +90,11 @@ class LearningController(Controller):
     def open_results(self, results: ResultSink) -> None:
         s = self.spec
         facts = {"energy": s.energy, "delay_bounds": np.asarray(s.delay_s, float),
-                 "magnitude_bounds": np.asarray(s.magnitude_mm, float)}
+                 "magnitude_bounds": np.asarray(s.magnitude_mm, float),
+                 "free_parameters": ",".join(self.names),
+                 "targets": ", ".join(f"{t.metric} {t.value:g} (weight {t.weight:g})" for t in self.targets)}
+        for name in self.names:
+            facts[f"{name}_bounds"] = np.asarray(getattr(s, name), float)
         self.out = LearningWriter(results, facts, self.grid_x, self.grid_y)
         self.out.info(beta=s.beta, cost_lambda=s.cost_lambda, n_random=s.random_points,
                       epsilon_mm=s.epsilon_mm, periods_per_iteration=s.periods)
@@ -112,13 +124,24 @@ class LearningController(Controller):
             return
         p, mean, amp = beat
         if self.phase == "baseline":
+            if self.beats_seen > self.skip:
+                self._record_shape(self.baseline_shape, p)
             self._baseline(period, mean, amp)
         elif self.phase == "learning":
             self._learning(period, p, mean, amp)
         elif self.phase == "rest":
+            self.rest_means.append(mean)
             self._rest(period)
         elif self.phase == "final":
+            n = len(self.final_means)
             self._final(period, mean, amp)
+            if len(self.final_means) > n:  # a counted final beat
+                self._record_shape(self.final_shape, p)
+
+    def _record_shape(self, into: dict[str, list[float]], p: np.ndarray) -> None:
+        m = beat_metrics(p, self.tracking.dt)
+        into["amp"].append(m["amp"])
+        into["p2_p1"].append(m["p2_p1"])
 
     def _baseline(self, period: BeatView, mean: float, amp: float) -> None:
         if self.beats_seen <= self.skip:
@@ -130,6 +153,9 @@ class LearningController(Controller):
         if len(self.baseline_means) >= self.spec.baseline_periods:
             self.base_mean = float(np.mean(self.baseline_means))
             self.base_amp = float(np.mean(self.baseline_amps))
+            self.base_amp1 = float(np.mean(self.baseline_shape["amp"]))
+            ratios = np.asarray(self.baseline_shape["p2_p1"], float)
+            self.base_p2_p1 = float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else float("nan")
             self.out.info(baseline_end_s=period.end_s, baseline_mean_mmHg=self.base_mean,
                           baseline_amp_mmHg=self.base_amp, amp_ref_mmHg=2.0 * self.base_amp)
             self.say(f"baseline: mean {self.base_mean:.3f} mmHg, peak-to-peak {self.base_amp:.3f} mmHg"
@@ -140,7 +166,9 @@ class LearningController(Controller):
     def _learning(self, period: BeatView, p: np.ndarray, mean: float, amp: float) -> None:
         it = self.iterations[-1]
         spec = self.spec
-        J = cost(p, 2.0 * self.base_amp, self.base_mean, spec.cost_lambda, spec.energy)
+        J = target_cost(p, self.tracking.dt, self.targets,
+                        {"mean": self.base_mean, "p2p": self.base_amp, "amp": self.base_amp1},
+                        spec.cost_lambda, spec.energy)
         conv = period.convergence_mm
         settled_now = np.isfinite(conv) and conv < spec.epsilon_mm
         waited_out = it.settle_periods >= spec.max_settle_periods
@@ -165,7 +193,7 @@ class LearningController(Controller):
                 self.out.period(row)
             self.out.iteration(it)
             t0 = time.perf_counter()
-            self.learner.tell([it.delay_s, it.magnitude_mm], self._counted_context(it), it.J,
+            self.learner.tell([getattr(it, n) for n in self.names], self._counted_context(it), it.J,
                               {"amplification": amplification(it.amp_mmHg, self.base_amp),
                                "mean_increase_mmHg": it.mean_mmHg - self.base_mean,
                                "baseline_mean_mmHg": self.base_mean,
@@ -210,19 +238,30 @@ class LearningController(Controller):
     def _next_theta(self, period: BeatView, posterior: bool = False) -> None:
         """Ask for the next theta; after a fit, store the learner's posterior (if it has one)."""
         post = getattr(self.learner, "posterior", None)
-        post = post(self.grid_x, self.grid_y) if posterior and post is not None else None
+        # Fig. 5's surface is over (delay, magnitude): kept where theta starts with them
+        on_grid = self.names[:2] == ("delay_s", "magnitude_mm")
+        post = post(self.grid_x, self.grid_y) if posterior and post is not None and on_grid else None
         x = self.learner.ask(self._context(period))
+        shape = self._shape(x)
         if post is not None:
             self.out.posterior(PosteriorRow(len(self.iterations), x[0], x[1]), post)
-        self.iterations.append(Iteration(len(self.iterations) + 1, x[0], x[1], period.end_s))
-        self.tracking.request_shape(replace(self.base_shape, delay_s=x[0], magnitude_mm=x[1]))
+        self.iterations.append(Iteration(
+            len(self.iterations) + 1, shape.delay_s, shape.magnitude_mm, period.end_s,
+            rise_s=shape.rise_s, up_s=shape.up_s, fall_s=shape.fall_s,
+            neg_magnitude_mm=shape.neg_magnitude_mm))
+        self.tracking.request_shape(shape)
+
+    def _shape(self, theta):
+        """The reference pulse of theta: the scenario's pulse with the free parameters set."""
+        return replace(self.base_shape, **{n: float(v) for n, v in zip(self.names, theta)})
 
     def _start_final(self, t: float, best: Iteration) -> None:
         """Park the motor at the baseline for a few beats, so that the final run at
         theta_best starts from the resting waveform, as in the paper's Fig. 7."""
         self.phase = "rest"
         self.rest_left = self.rest_periods
-        self.best = [best.delay_s, best.magnitude_mm]
+        self.best = [getattr(best, n) for n in self.names]
+        self.rest_means = []
         self.tracking.request_shape(replace(self.base_shape, magnitude_mm=0.0))
 
     def _rest(self, period: BeatView) -> None:
@@ -230,8 +269,7 @@ class LearningController(Controller):
         if self.rest_left <= 0:
             self.phase = "final"
             self.out.info(final_start_s=period.end_s)
-            self.tracking.request_shape(replace(self.base_shape, delay_s=self.best[0],
-                                                magnitude_mm=self.best[1]))
+            self.tracking.request_shape(self._shape(self.best))
 
     def _final(self, period: BeatView, mean: float, amp: float) -> None:
         conv = period.convergence_mm
@@ -264,7 +302,8 @@ class LearningController(Controller):
                     "unsettled_iterations": sum(1 for it in done if not it.settled)}
         if done:
             best = self._best()
-            learning |= {"theta_best": {"delay_s": best.delay_s, "magnitude_mm": best.magnitude_mm},
+            learning |= {"theta_best": {"delay_s": best.delay_s, "magnitude_mm": best.magnitude_mm}
+                         | {n: getattr(best, n) for n in self.names},
                          "J_best": best.J, "best_iteration": best.iteration,
                          # simulated, from the first theta to the last one's score
                          "learning_time_s": done[-1].end_s - done[0].start_s,
@@ -281,4 +320,21 @@ class LearningController(Controller):
                     "amplification": amplification(np.mean(self.final_amps), self.base_amp),
                     "max_mean_increase_pct": mean_rise_pct(means.max(), self.base_mean),
                     "final_periods": len(self.final_means)}
+            icp |= self._shape_fields()
         return {"learning": learning, "icp": icp}
+
+    def _shape_fields(self) -> dict:
+        """The final run's waveform against the baseline's, from the controller's ICP
+        samples: AMP amplification, P2/P1 (median over beats where P1 and P2 are found),
+        and the largest final beat's mean rise against the rest beats just before the
+        final run (the last half of them: the first follow the learning pulses)."""
+        out: dict = {"free_parameters": list(self.names)}
+        ratios = np.asarray(self.final_shape["p2_p1"], float)
+        if self.final_shape["amp"]:
+            out["amplification_amp"] = float(np.mean(self.final_shape["amp"])) / self.base_amp1
+        out["baseline_p2_p1"] = self.base_p2_p1 if np.isfinite(self.base_p2_p1) else None
+        out["actuated_p2_p1"] = float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else None
+        rest = self.rest_means[len(self.rest_means) // 2:]
+        if rest and self.final_means:
+            out["max_mean_increase_vs_rest_pct"] = mean_rise_pct(max(self.final_means), float(np.mean(rest)))
+        return out

@@ -29,13 +29,28 @@ from __future__ import annotations
 from collections.abc import Mapping
 from typing import Any, Literal
 
-from pydantic import Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from icpwb.cosim.plugins import Controller, Learner, LearnerPlugin, RunContext, learnable
 from icpwb.cosim.config.scenario import Count, Finite, Strict
 
 from . import bo  # numpy/scipy only: imported with the plug-in, preloadable
+from .cost import PAPER_TARGETS, Target
 from .loop import LearningController
+
+# The pulse parameters a learner may set (icpwb.control.reference.PulseShape), in the
+# order of theta; the paper's two first.
+PULSE_PARAMETERS = ("delay_s", "magnitude_mm", "rise_s", "up_s", "fall_s", "neg_magnitude_mm")
+PAPER_PARAMETERS = ("delay_s", "magnitude_mm")
+
+
+class TargetSpec(BaseModel):
+    """One waveform term of the cost (icpwb.learning.cost.Target)."""
+    model_config = ConfigDict(extra="forbid")
+    metric: Literal["p2p", "amp", "p2_p1"] = Field(
+        description="p2p, amp (multiples of the baseline's) or p2_p1 (absolute)")
+    value: Finite = Field(gt=0.0)
+    weight: Finite = Field(1.0, gt=0.0)
 
 
 class LearningOptions(Strict):
@@ -52,16 +67,55 @@ class LearningOptions(Strict):
     final_periods: Count = Field(10, ge=1)
     energy: Literal["sum", "mean", "mean_shift"] = Field(
         "mean_shift", description="E of the cost: sum or mean of p_i^2, or the mean's shift squared")
+    targets: list[TargetSpec] | None = Field(
+        None, min_length=1, description="waveform terms of the cost; default: p2p 2.0 (the paper)")
+    learn: list[str] = Field(list(PAPER_PARAMETERS), min_length=1,
+                             description=f"pulse parameters learnt, any of {', '.join(PULSE_PARAMETERS)}")
+    rise_s: tuple[Finite, Finite] | None = None
+    up_s: tuple[Finite, Finite] | None = None
+    fall_s: tuple[Finite, Finite] | None = None
+    neg_magnitude_mm: tuple[Finite, Finite] | None = None
 
     @model_validator(mode="after")
     def _bounds(self):
-        for name in ("delay_s", "magnitude_mm"):
-            lo, hi = getattr(self, name)
+        unknown = [n for n in self.learn if n not in PULSE_PARAMETERS]
+        if unknown:
+            raise ValueError(f"learn: unknown pulse parameter '{unknown[0]}' (one of "
+                             f"{', '.join(PULSE_PARAMETERS)})")
+        if len(set(self.learn)) != len(self.learn):
+            raise ValueError(f"learn: a parameter is listed twice in {self.learn}")
+        for name in PULSE_PARAMETERS:
+            b = getattr(self, name)
+            if b is None:
+                if name in self.learn:
+                    raise ValueError(f"learn: {name} is learnt but has no bounds "
+                                     f"(set learning.{name}: [low, high])")
+                continue
+            if name not in self.learn and name not in PAPER_PARAMETERS:
+                raise ValueError(f"{name}: bounds given but {name} is not in learn {self.learn}")
+            lo, hi = b
             if not lo < hi:
                 raise ValueError(f"{name}: lower bound {lo} must be below upper bound {hi}")
+            if lo < 0 or (name in ("rise_s", "fall_s") and lo <= 0):
+                raise ValueError(f"{name}: lower bound {lo} must be "
+                                 f"{'> 0' if name in ('rise_s', 'fall_s') else '>= 0'}")
         if self.random_points > self.iterations:
             raise ValueError("random_points must not exceed iterations")
         return self
+
+    def free_parameters(self) -> tuple[str, ...]:
+        """The learnt pulse parameters, in theta's order (PULSE_PARAMETERS')."""
+        return tuple(n for n in PULSE_PARAMETERS if n in self.learn)
+
+    def bounds(self) -> list[tuple[float, float]]:
+        """Box bounds of theta, one (low, high) per free parameter."""
+        return [tuple(float(v) for v in getattr(self, n)) for n in self.free_parameters()]
+
+    def cost_targets(self) -> tuple[Target, ...]:
+        """The waveform terms of the cost (the paper's when none are given)."""
+        if self.targets is None:
+            return PAPER_TARGETS
+        return tuple(Target(t.metric, t.value, t.weight) for t in self.targets)
 
 
 def _check_position(options: LearningOptions, ctx: RunContext, baseline_mm: float) -> None:
@@ -70,18 +124,33 @@ def _check_position(options: LearningOptions, ctx: RunContext, baseline_mm: floa
     if lim is not None and lim.max is not None and baseline_mm + hi > lim.max:
         raise ValueError(f"learning.magnitude_mm: upper bound {hi} mm breaks the position "
                          f"limit {lim.max} mm")
+    if "neg_magnitude_mm" in options.learn and lim is not None and lim.min is not None and \
+            baseline_mm > lim.min and baseline_mm - options.neg_magnitude_mm[1] < lim.min:
+        raise ValueError(f"learning.neg_magnitude_mm: upper bound {options.neg_magnitude_mm[1]} mm "
+                         f"breaks the position limit {lim.min} mm")
 
 
 class EpisodicLearnerPlugin(LearnerPlugin):
-    """Algorithm 1 with the learner of `make_learner` (override it)."""
+    """Algorithm 1 with the learner of `make_learner` (override it). A plug-in whose
+    learner takes any `options.bounds()` and whose loop scores any `targets` sets
+    `shape_learning`; the others learn the paper's (delay_s, magnitude_mm) on the paper's
+    cost only, and refuse another `learn` or `targets`."""
 
     options_model = LearningOptions
+    shape_learning = False
 
     def make_learner(self, options: LearningOptions, seed: int) -> Learner:
         raise NotImplementedError
 
     def check(self, options: LearningOptions, ctx: RunContext) -> None:
         ctx.roles.require("icp", "learning")
+        if not self.shape_learning:
+            if options.free_parameters() != PAPER_PARAMETERS:
+                raise ValueError(f"learning.learn: this learner learns {list(PAPER_PARAMETERS)} "
+                                 f"only, got {options.learn}")
+            if options.targets is not None:
+                raise ValueError("learning.targets: this learner scores the paper's cost only "
+                                 "(leave targets out)")
         # The pulse baseline is the controller's (known at attach): here only what no
         # baseline at or above the position limit's minimum can satisfy.
         lim = ctx.limits.get("position")
@@ -112,12 +181,36 @@ class EpisodicLearnerPlugin(LearnerPlugin):
                 f"amplification {icp['amplification']:.3f}, max mean increase "
                 f"{icp['max_mean_increase_pct']:.2f} %, after {learning.get('iterations')} "
                 f"iterations; best delay {tb.get('delay_s', nan):.3f} s, magnitude "
-                f"{tb.get('magnitude_mm', nan):.3f} mm"]
+                f"{tb.get('magnitude_mm', nan):.3f} mm"] + self._shape_lines(icp, tb)
+
+    @staticmethod
+    def _shape_lines(icp: Mapping[str, Any], theta_best: Mapping[str, float]) -> list[str]:
+        """The final waveform's shape, where the run learnt more than the paper's pulse
+        or scored P2/P1."""
+        if icp.get("actuated_p2_p1") is None and len(theta_best) <= 2:
+            return []
+        fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
+        rest = icp.get("max_mean_increase_vs_rest_pct")
+        return [f"P2/P1 {fmt(icp.get('baseline_p2_p1'))} -> {fmt(icp.get('actuated_p2_p1'))}, "
+                f"AMP amplification {fmt(icp.get('amplification_amp'))}, max mean increase vs "
+                f"rest {fmt(rest)} %; theta_best "
+                + ", ".join(f"{k} {v:.3f}" for k, v in theta_best.items())]
 
 
 class GPUCBPlugin(EpisodicLearnerPlugin):
-    """The paper's GP-UCB (icpwb.learning.bo)."""
+    """The paper's GP-UCB (icpwb.learning.bo), over any subset of the pulse parameters;
+    beta and random_points not given in the scenario follow the dimension
+    (bo.dimension_settings), as do the length-scale bounds and the candidates."""
+
+    shape_learning = True
 
     def make_learner(self, options: LearningOptions, seed: int) -> Learner:
-        return bo.UCBOptimizer([tuple(options.delay_s), tuple(options.magnitude_mm)],
-                            beta=options.beta, n_random=options.random_points, seed=seed)
+        bounds = options.bounds()
+        given = options.model_fields_set
+        dims = bo.dimension_settings(len(bounds))
+        return bo.UCBOptimizer(bounds,
+                               beta=options.beta if "beta" in given else dims.beta,
+                               n_random=options.random_points if "random_points" in given
+                               else min(dims.n_random, options.iterations),
+                               seed=seed, n_candidates=dims.n_candidates,
+                               length_bounds=dims.length_bounds, local_fraction=dims.local_fraction)
