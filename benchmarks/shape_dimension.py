@@ -6,10 +6,13 @@ Both runs are scenarios/modulation_90bpm.yaml (the paper's phantom at 90 BPM, of
 MPC) with the cost's amplitude term on the first-harmonic amplitude AMP (target 2x the
 baseline's) instead of peak-to-peak, and the same iteration budget. The 2-D pulse learns
 delay and magnitude (the paper's), the 6-D pulse also rise, up, fall and the negative
-magnitude, within bounds that keep the pulse inside the 0.667 s beat. GP-UCB takes its
+magnitude, within bounds that keep the pulse inside the 0.667 s beat and the tracking
+stable (ramps of 0.02 s or dips of 0.2-0.3 mm made the motor and balloon diverge in some
+beats: docs/morphology.md). GP-UCB takes its
 settings by dimension (icpwb.learning.bo.dimension_settings). Printed per seed and as the
 median over seeds: the final run's AMP and peak-to-peak amplification, its mean rise
-against the baseline and against the rest before it, J_best and the iteration it came at.
+against the baseline and against the rest before it, J_best and the iteration it came at,
+and the constraint violations counted over the whole run (samples).
 """
 from __future__ import annotations
 
@@ -25,9 +28,9 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIO = ROOT / "scenarios" / "modulation_90bpm.yaml"
 SIX_D = {"learn": ["delay_s", "magnitude_mm", "rise_s", "up_s", "fall_s", "neg_magnitude_mm"],
-         "rise_s": [0.02, 0.12], "up_s": [0.0, 0.1], "fall_s": [0.02, 0.12],
-         "neg_magnitude_mm": [0.0, 0.3]}
-COLUMNS = ("AMP x", "p2p x", "mean rise %", "vs rest %", "J_best", "best at")
+         "rise_s": [0.04, 0.12], "up_s": [0.0, 0.1], "fall_s": [0.04, 0.12],
+         "neg_magnitude_mm": [0.0, 0.1]}
+COLUMNS = ("AMP x", "p2p x", "mean rise %", "vs rest %", "J_best", "best at", "violations")
 
 
 def scenario(dims: int, seed: int, iterations: int) -> dict:
@@ -54,8 +57,10 @@ def run(dims: int, seed: int, iterations: int, out: Path) -> tuple[float, ...]:
     data = scenario(dims, seed, iterations)
     summary = run_scenario(parse_scenario(data, data["name"], SCENARIO.parent), out)
     icp, learning = summary["icp"], summary["learning"]
+    cv = summary["constraint_violations"]
     return (icp["amplification_amp"], icp["amplification"], icp["max_mean_increase_pct"],
-            icp["max_mean_increase_vs_rest_pct"], learning["J_best"], learning["best_iteration"])
+            icp["max_mean_increase_vs_rest_pct"], learning["J_best"], learning["best_iteration"],
+            sum(v or 0 for v in cv.values()))
 
 
 def main(argv: list[str] | None = None) -> None:
