@@ -3,9 +3,11 @@
 Phases, beat by beat (a beat = the time between two triggers of the tracking layer):
   1. baseline: the pulse magnitude is zero (the motor holds the baseline); after
      `skip` beats, `baseline_periods` beats give the baseline mean and peak-to-peak ICP;
-  2. learning: for each theta = (delay, magnitude) asked from the learner, the beats
+  2. learning: for each theta asked from the learner (the pulse parameters of
+     `options.free_parameters()`, by default delay and magnitude), the beats
      are counted only once the disturbance memory has settled (max change < epsilon);
-     the cost J is the average over `periods` counted beats, then told to the learner.
+     the cost J (icpwb.learning.cost.target_cost with the options' waveform targets) is
+     the average over `periods` counted beats, then told to the learner.
      A theta whose memory does not settle within `max_settle_periods` beats is scored on
      the beats that follow anyway and flagged `settled = 0`;
   3. rest and final: the motor rests at the baseline for `rest_periods` beats, then

@@ -7,7 +7,9 @@ settling, scoring, final run). The optimiser inside is whatever `make_learner` r
 (icpwb.learning.bo: scikit-optimize's numbers in numpy and scipy).
 
 A third party's optimiser reuses the whole loop by overriding `make_learner` only. It
-returns a `icpwb.cosim.plugins.Learner` over theta = [delay_s, magnitude_mm]; an optional
+returns a `icpwb.cosim.plugins.Learner` over theta = [delay_s, magnitude_mm] (a plug-in
+that sets `shape_learning` gets any subset of the pulse's parameters, `options.bounds()`
+in the order of `options.free_parameters()`, and any waveform `targets`); an optional
 `posterior(grid_delay, grid_magnitude) -> icpwb.learning.io.Posterior | None` is stored for
 Fig. 5. For example::
 

@@ -202,3 +202,18 @@ def test_a_short_learning_run_with_a_3d_pulse(fmu_dir, tmp_path):
             # rising ticks per beat (two beats counted): rise/dt, give or take the two
             # ticks that straddle the ramp's ends
             assert rising.sum() / 2 * 0.01 == pytest.approx(it.rise_s[row], abs=0.02)
+
+
+@pytest.mark.slow
+def test_morphology_nph_brings_p2_p1_to_one(fmu_dir, tmp_path):
+    """The shipped scenario's acceptance (seed 1): complete, P2/P1 within 0.05 of 1.0 at the
+    final run, a mean rise of at most 1.5 % against the rest, no violations, <= 40 iterations;
+    P2/P1 starts above 1 (the nph pattern) and the final run's AMP stays near the baseline's."""
+    summary = run_scenario(load_scenario(SCENARIO_DIR / "morphology_nph.yaml"), tmp_path)
+    icp, lb = summary["icp"], summary["learning"]
+    assert summary["status"] == "complete" and lb["complete"] and lb["iterations"] <= 40
+    assert abs(icp["actuated_p2_p1"] - 1.0) <= 0.05
+    assert icp["baseline_p2_p1"] > 1.03
+    assert icp["max_mean_increase_vs_rest_pct"] <= 1.5
+    assert all(v == 0 for v in summary["constraint_violations"].values())
+    assert 0.9 < icp["amplification_amp"] < 1.2
