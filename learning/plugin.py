@@ -126,6 +126,8 @@ def _check_position(options: LearningOptions, ctx: RunContext, baseline_mm: floa
     if lim is not None and lim.max is not None and baseline_mm + hi > lim.max:
         raise ValueError(f"learning.magnitude_mm: upper bound {hi} mm breaks the position "
                          f"limit {lim.max} mm")
+    # The dip goes below the baseline: checked against the controller's baseline only (at
+    # check time the baseline passed is the limit's minimum itself, which no dip fits).
     if "neg_magnitude_mm" in options.learn and lim is not None and lim.min is not None and \
             baseline_mm > lim.min and baseline_mm - options.neg_magnitude_mm[1] < lim.min:
         raise ValueError(f"learning.neg_magnitude_mm: upper bound {options.neg_magnitude_mm[1]} mm "

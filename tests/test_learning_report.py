@@ -199,7 +199,8 @@ def test_io_round_trip_through_a_sink(tmp_path):
         for table, rows in ((IterationRow, written["iterations"]), (PeriodRow, written["periods"])):
             back = read_table(f, table)
             for name, unit in columns(table):
-                assert np.array_equal(getattr(back, name), [getattr(r, name) for r in rows]), name
+                assert np.array_equal(getattr(back, name), [getattr(r, name) for r in rows],
+                                      equal_nan=True), name
                 assert f[table.PATH][name].attrs["unit"] == unit
         assert f[IterationRow.PATH].attrs["energy"] == "mean"
         np.testing.assert_equal(vars(read_info(f)), vars(written["info"]))  # NaN == NaN

@@ -217,3 +217,23 @@ def test_morphology_nph_brings_p2_p1_to_one(fmu_dir, tmp_path):
     assert icp["max_mean_increase_vs_rest_pct"] <= 1.5
     assert all(v == 0 for v in summary["constraint_violations"].values())
     assert 0.9 < icp["amplification_amp"] < 1.2
+
+
+def test_an_iteration_table_without_the_pulse_columns_reads_them_as_nan(tmp_path):
+    """A run file written before the pulse columns existed still reads; a file that lacks
+    a column without a default does not."""
+    import h5py
+
+    old = ("iteration", "delay_s", "magnitude_mm", "start_s", "J", "settle_periods",
+           "counted_periods", "settled", "end_s", "amp_mmHg", "mean_mmHg")
+    with h5py.File(tmp_path / "old.h5", "w") as f:
+        for name in old:
+            f[f"{IterationRow.PATH}/{name}"] = np.arange(3.0)
+    with h5py.File(tmp_path / "old.h5", "r") as f:
+        rows = read_table(f, IterationRow)
+        assert np.array_equal(rows.delay_s, [0.0, 1.0, 2.0])
+        assert rows.rise_s.shape == (3,) and np.all(np.isnan(rows.rise_s))
+    with h5py.File(tmp_path / "old.h5", "a") as f:
+        del f[f"{IterationRow.PATH}/delay_s"]
+    with h5py.File(tmp_path / "old.h5", "r") as f:
+        assert read_table(f, IterationRow) is None
