@@ -51,7 +51,7 @@ def test_weighted_targets_by_hand():
     mean = p.mean()
     expected = -(0.5 * (3.0 - 2.5) ** 2 + 4.0 * (1.5 - 1.0) ** 2 + 2.0 * (amp - 1.5) ** 2) \
         - 0.3 * (mean - 11.0) ** 2
-    assert target_cost(p, DT, targets, base, lam=0.3) == pytest.approx(expected, rel=1e-12)
+    assert target_cost(p, DT, targets, base, lam=0.3, energy="mean_shift") == pytest.approx(expected, rel=1e-12)
     # lambda * mean of the squared deviation: the 'mean' energy
     e_mean = np.mean((p - 11.0) ** 2)
     assert target_cost(p, DT, targets[1:2], base, lam=2.0, energy="mean") == \
@@ -62,7 +62,7 @@ def test_the_paper_target_is_the_paper_cost():
     rng = np.random.default_rng(5)
     p = 15 + rng.normal(0, 0.4, 67)
     base = {"mean": 15.1, "p2p": 0.9, "amp": 0.3}
-    for energy in ("sum", "mean", "mean_shift"):
+    for energy in ("sum", "mean", "mean_shift", "mean_rise"):
         assert target_cost(p, DT, PAPER_TARGETS, base, 1.0, energy) == \
             cost(p, 1.8, 15.1, 1.0, energy)
 
@@ -70,7 +70,7 @@ def test_the_paper_target_is_the_paper_cost():
 def test_a_beat_without_p1_p2_costs_the_missing_error():
     p = np.linspace(10.0, 12.0, 60)  # a ramp: no peaks
     assert math.isnan(beat_metrics(p, DT)["p2_p1"])
-    J = target_cost(p, DT, (Target("p2_p1", 1.0, 3.0),), {"mean": p.mean()}, lam=1.0)
+    J = target_cost(p, DT, (Target("p2_p1", 1.0, 3.0),), {"mean": p.mean()}, lam=1.0, energy="mean_shift")
     assert J == pytest.approx(-3.0 * MISSING_RATIO_ERROR ** 2)
 
 
