@@ -245,6 +245,17 @@ class PlantSpec(Strict):
         return self
 
 
+class TimingSpec(Strict):
+    """A real-time target's timing in the controller call path (icpwb.cosim.step.timing);
+    the defaults are the ideal target: each command applied at its own tick, no jitter."""
+
+    delay_ticks: Literal[0, 1] = Field(0, description="1: the command computed from y_k is "
+                                       "applied at tick k+1 (one tick of computation delay)")
+    jitter_s: Number = Field(0.0, ge=0.0, description="each tick samples and commands late by a "
+                             "seeded uniform 0..jitter_s, in whole communication steps; the "
+                             "controller is told the nominal tick time")
+
+
 class ControllerSpec(Strict):
     type: str = Field("none", description="none, python, or a name in the icpwb.controllers registry")
     period: Number = Field(0.01, gt=0.0, le=1.0)
@@ -253,6 +264,7 @@ class ControllerSpec(Strict):
     actuator: str | None = Field(None, description="default: the plug-in's choice (a role)")
     measurements: list[str] | None = Field(None, description="default: the plug-in's choice")
     options: dict[str, Any] = Field(default_factory=dict)
+    timing: TimingSpec = Field(default_factory=TimingSpec)
 
     model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
 
@@ -283,6 +295,19 @@ class OutputSpec(Strict):
     record_every: Count = Field(1, ge=1, description="record every n-th communication step")
     compress: StrictBool = Field(False, description="shuffle + deflate the streams (about 0.7x "
                                  "the size; 160 ns per sample written, see docs/run-file.md)")
+
+
+def _check_jitter(jitter: float, h: float, period: float) -> None:
+    """A tick moves by whole communication steps and stays before the next tick."""
+    if jitter == 0.0:
+        return
+    steps = jitter / h
+    if abs(steps - round(steps)) > 1e-9 * steps or round(steps) < 1:
+        raise ValueError(f"controller.timing.jitter_s {jitter} s is not a whole multiple of "
+                         f"plant.communication_step {h} s (a tick moves by whole steps)")
+    if jitter >= period - 0.5 * h:
+        raise ValueError(f"controller.timing.jitter_s {jitter} s is not below "
+                         f"controller.period {period} s (a tick would reach the next one)")
 
 
 def _run_name(v: str) -> str:
@@ -337,6 +362,7 @@ class Scenario(Strict):
         if ticking and (abs(ratio - round(ratio)) > 1e-9 * ratio or round(ratio) < 1):
             raise ValueError(f"controller.period {self.controller.period} s is not a whole "
                              f"multiple of plant.communication_step {h} s")
+        _check_jitter(self.controller.timing.jitter_s, h, self.controller.period)
         if self.duration < h:
             raise ValueError(f"duration {self.duration} s is shorter than one communication step")
         steps = self.duration / h

@@ -49,6 +49,7 @@ from icpwb.cosim.plugins import Controller, ControllerContext, ControllerError, 
 from icpwb.cosim.results.recorder import Recorder
 from icpwb.cosim.config.scenario import Loaded, ScenarioError, split_channel
 from . import ckernel
+from .timing import tick_timing
 from .stepper import (HB_CONTROLLER, HB_OTHER, HB_PHASE, HB_STEPS, HB_TIME, HB_WHAT, PythonStepper,
                       Stepper, TraceRows)
 
@@ -260,6 +261,7 @@ class Master:
         hb = heartbeat if heartbeat is not None else [0.0] * 4
         hb[HB_WHAT], hb[HB_PHASE] = HB_OTHER, 0.0
         ctrl = self.controller
+        timing = tick_timing(sc.controller.timing, ticks, h, sc.seed) if ctrl is not None else None
         trace_rows = max(1, int(round(sc.output.flush_every / (h * every))))
         traces = recorder.stream("traces", self._record_channels(), trace_rows)
         self._describe_traces(traces)
@@ -337,7 +339,7 @@ class Master:
                 raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
             clipped = np.clip(u_cmd, self.act_lo, self.act_hi)
             saturated += int(np.count_nonzero(clipped != u_cmd))
-            bus[self.act_index] = clipped
+            bus[self.act_index] = clipped if timing is None else timing.applied(clipped, bus[self.act_index])
             crow[1 + n_m:1 + n_m + n_a] = clipped
             crow[1 + n_m + 2 * n_a:1 + n_m + 2 * n_a + n_l] = log
             crow[-1] = dt_us
@@ -357,10 +359,21 @@ class Master:
                 bad = self.non_finite()
                 if bad is not None:
                     raise FMUStepError(f"{bad} by t={t:.6g} s")
+            if ctl_stream is not None and timing is not None:
+                return timed_tick(k)
             if ctl_stream is not None and k % ticks == 0:
                 if ctrl.finished:  # a controller may end the run (learning is done)
                     return False
                 tick(t)
+            return True
+
+        def timed_tick(k: int) -> bool:
+            """events' tick under controller.timing (icpwb.cosim.step.timing)."""
+            if k != timing.next_step:
+                return True
+            if ctrl.finished:
+                return False
+            tick(timing.take(k))
             return True
 
         # The one driver: Python's events, then the steps up to the next one (stop-flag
@@ -374,7 +387,7 @@ class Master:
                     break
                 end = min(n_steps, (k // poll + 1) * poll)
                 if ctl_stream is not None:
-                    end = min(end, (k // ticks + 1) * ticks)
+                    end = min(end, (k // ticks + 1) * ticks if timing is None else timing.next_step)
                 if progress is not None:
                     end = min(end, (k // progress_every + 1) * progress_every)
                 k, full = stepper.run(k, end)
