@@ -156,3 +156,40 @@ def test_timing_off_and_bad_jitter():
         load_scenario_text(SCENARIO.format(timing="{jitter_s: 0.0005}"))
     with pytest.raises(ScenarioError, match="jitter_s 0.01 s is not below controller.period"):
         load_scenario_text(SCENARIO.format(timing="{jitter_s: 0.01}"))
+
+
+@pytest.mark.parametrize("delay, jitter", [(1, 0.0), (0, 0.003), (1, 0.003)])
+def test_master_applies_commands_as_the_timing_says(fmu_dir, tmp_path, delay, jitter):
+    """The plain loop, driven by the recorded commands where controller.timing puts them
+    (each from its tick's late step, one tick later with the delay), gives the master's
+    traces to the last bit; the measurement is that of the late step."""
+    from icpwb.cosim.fmi.fmu import FMUInstance
+    from icpwb.cosim.results.recorder import open_run
+    from icpwb.cosim.run.runner import run_scenario
+    from icpwb.cosim.step.baseline import PLANT
+    from icpwb.cosim.step.plain import run_coupled
+    from wbtest_scenarios import THREE_FMU, scenario
+
+    text = THREE_FMU.replace("  class: wbtest_controllers:Hold\n",
+                             f"  class: wbtest_controllers:Hold\n  timing: {{{{delay_ticks: {delay}, jitter_s: {jitter}}}}}\n")
+    s = run_scenario(scenario(text, tmp_path, duration=1.0, seed=4), tmp_path)
+    with open_run(s["run_file"]) as f:
+        position = f["traces/Motor.position"][:]
+        command = f["controller/command.Motor.current"][:]
+        measured = f["controller/measured.Motor.position"][:]
+        tick_time = f["controller/time"][:]
+    clock = TickTiming(10, 0.001, 0, int(round(jitter / 0.001)), 4)
+    steps = [k for k in range(1000) if clock.take(k) is not None]
+    assert np.allclose(tick_time, 0.01 * np.arange(len(steps)))  # the nominal times
+    assert np.array_equal(measured, position[steps])  # sampled at the late step (no noise)
+    applied = np.zeros(1001)  # the bus's command at each step (start value 0)
+    for n, k in enumerate(steps):
+        if n + delay < len(steps):
+            applied[steps[n + delay]:] = command[n]
+    units = [FMUInstance(fmu_dir / f"{n}.fmu", n) for n in ("Motor", "Balloon", "Phantom")]
+    ref = run_coupled(units, PLANT, 1.0, 0.001, [("Motor", "position")],
+                      drive=lambda t, row: {("Motor", "current"): applied[int(round(t / 0.001))]})
+    for u in units:
+        u.close()
+    assert np.array_equal(position, ref["Motor.position"])
+    assert position[-1] > 0.9
