@@ -92,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     axes.flat[0].legend(unique.values(), unique.keys(), fontsize=8)
     fig.tight_layout()
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.out, dpi=110)
+    fig.savefig(args.out, dpi=80)
     print(f"wrote {args.out}")
     return 0
 

@@ -202,7 +202,7 @@ def test_the_figure_is_a_small_png_of_the_report():
     assert img.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert img.stat().st_size < 200_000
     assert "docs/img/final_modulation.png" in README.read_text()
-    assert len(list((ROOT / "docs" / "img").iterdir())) == 1  # ONE figure
+    assert sorted(p.name for p in (ROOT / "docs" / "img").iterdir()) == ["final_modulation.png", "robustness_map.png"]
 
 
 @pytest.mark.parametrize("page", PAGES, ids=lambda p: p.name)
