@@ -177,8 +177,8 @@ def table3(cases, summaries) -> str:
         th = lb["theta_best"]
         guard = s["controller"].get("guard_trips")
         label += f" (guard trips: {guard})" if guard else ""
-        lines.append(f"| {label} | {icp['baseline_amp_mmHg']:.2f} / {icp['baseline_mean_mmHg']:.2f} | "
-                     f"{icp['actuated_amp_mmHg']:.2f} | **{icp['amplification']:.3f}** | "
+        lines.append(f"| {label} | {icp['baseline_p2p_mmHg']:.2f} / {icp['baseline_mean_mmHg']:.2f} | "
+                     f"{icp['actuated_p2p_mmHg']:.2f} | **{icp['amplification']:.3f}** | "
                      f"{icp['max_mean_increase_pct']:.2f} % | {th['delay_s']:.3f} s, {th['magnitude_mm']:.3f} mm | "
                      f"{lb['unsettled_iterations']} | {low:.3f} mm | {lb['learning_time_s']:.0f} s / "
                      f"{s['sim_time_s']:.0f} s | {s['wall_time_s']:.1f} s |")

@@ -128,7 +128,7 @@ def main() -> None:
                 icp = summary["icp"]
                 pvi, slope, p0 = bolus(preset, hr, out)
                 print(f"{preset:8} {hr:4.0f} {icp['mean_mmHg']:6.2f} {icp['amp_mmHg']:6.3f} "
-                      f"{icp['p2_p1']:6.3f} {icp['beat_amp_mmHg']:6.3f} {pvi:6.1f} "
+                      f"{icp['p2_p1']:6.3f} {icp['beat_p2p_mmHg']:6.3f} {pvi:6.1f} "
                       f"{math.log(10.0) / params['E']:6.1f} {params['R_out'] / 60.0:7.2f} "
                       f"{slope:10.3f} {p0:6.2f} {v0:8.4f} {drift_pct(path):7.3f}", flush=True)
 

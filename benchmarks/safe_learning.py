@@ -31,10 +31,10 @@ def figures(run_dir: Path, limit_pct: float = 1.0) -> dict:
     summary = json.loads((run_dir / "summary.json").read_text())
     with h5py.File(run_dir / "run.h5", "r") as f:
         it, per, info = read_table(f, IterationRow), read_table(f, PeriodRow), read_info(f)
-    base, a0 = info.baseline_mean_mmHg, info.baseline_amp_mmHg
+    base, a0 = info.baseline_mean_mmHg, info.baseline_p2p_mmHg
     rise = 100.0 * (it.mean_mmHg - base) / base
     beat_rise = 100.0 * (per.mean_mmHg - base) / base
-    amp = it.amp_mmHg / a0
+    amp = it.p2p_mmHg / a0
     within = np.flatnonzero(np.abs(amp - 2.0) <= 0.1)
     icp, learning = summary["icp"], summary["learning"]
     return {"status": summary["status"], "iterations": learning["iterations"],

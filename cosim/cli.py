@@ -137,7 +137,7 @@ def print_summary(s: dict, by: Iterable = (), verbose: bool = False) -> None:
           f"{s.get('wall_time_s', 0):.2f} s wall ({(s.get('real_time_factor') or 0):.1f}x real time)")
     if icp.get("beats"):
         print(f"  ICP per beat: mean {icp['beat_mean_mmHg']:.3f} mmHg, peak-to-peak "
-              f"{icp['beat_amp_mmHg']:.3f} mmHg over {icp['beats']} beats")
+              f"{icp['beat_p2p_mmHg']:.3f} mmHg over {icp['beats']} beats")
     tracking = s.get("tracking") or {}
     if "nrmse_pct" in tracking:
         print(f"  tracking: NRMSE {tracking['nrmse_pct']:.2f} %, max error {tracking['mate_mm']:.3f} mm")

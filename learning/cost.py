@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from icpwb.cosim.results.beats import mean_and_amplitude
+from icpwb.cosim.results.beats import mean_and_p2p
 
 ENERGIES = ("sum", "mean", "mean_shift")
 
 
-def amplification(amp_mmHg: float, baseline_amp_mmHg: float) -> float:
+def amplification(p2p_mmHg: float, baseline_p2p_mmHg: float) -> float:
     """Peak-to-peak ICP in multiples of the baseline's (the paper's aim: 2)."""
-    return float(amp_mmHg) / float(baseline_amp_mmHg)
+    return float(p2p_mmHg) / float(baseline_p2p_mmHg)
 
 
 def mean_rise_pct(mean_mmHg: float, baseline_mean_mmHg: float) -> float:
@@ -41,7 +41,7 @@ def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 1.0,
     p = np.asarray(p, float)
     if p.size < 2:
         raise ValueError("a beat needs at least two ICP samples")
-    mean, amp = mean_and_amplitude(p)
+    mean, amp = mean_and_p2p(p)
     dev = p - baseline_mean
     if energy == "sum":
         e = float(np.dot(dev, dev))

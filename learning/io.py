@@ -51,7 +51,7 @@ class IterationRow:
     counted_periods: int = col("1", 0)
     settled: int = col("1", 1)
     end_s: float = col("s", NAN)
-    amp_mmHg: float = col("mmHg", NAN)
+    p2p_mmHg: float = col("mmHg", NAN)
     mean_mmHg: float = col("mmHg", NAN)
 
 
@@ -64,7 +64,7 @@ class PeriodRow:
     counted: int = col("1")
     convergence_mm: float = col("mm")
     mean_mmHg: float = col("mmHg")
-    amp_mmHg: float = col("mmHg")
+    p2p_mmHg: float = col("mmHg")
     J: float = col("1")
 
 
@@ -97,15 +97,15 @@ class Info:
     baseline_start_s: float = col("s", NAN)
     baseline_end_s: float = col("s", NAN)
     baseline_mean_mmHg: float = col("mmHg", NAN)
-    baseline_amp_mmHg: float = col("mmHg", NAN)
-    amp_ref_mmHg: float = col("mmHg", NAN)
+    baseline_p2p_mmHg: float = col("mmHg", NAN)
+    p2p_ref_mmHg: float = col("mmHg", NAN)
     theta_best_delay_s: float = col("s", NAN)
     theta_best_magnitude_mm: float = col("mm", NAN)
     J_best: float = col("1", NAN)
     final_start_s: float = col("s", NAN)
     final_end_s: float = col("s", NAN)
     actuated_mean_mmHg: float = col("mmHg", NAN)
-    actuated_amp_mmHg: float = col("mmHg", NAN)
+    actuated_p2p_mmHg: float = col("mmHg", NAN)
     amplification: float = col("1", NAN)
     max_mean_increase_pct: float = col("%", NAN)
 

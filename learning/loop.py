@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 import numpy as np
 
-from icpwb.cosim.results.beats import mean_and_amplitude
+from icpwb.cosim.results.beats import mean_and_p2p
 from icpwb.cosim.plugins import BeatView, Controller, LearnableController, Learner, ResultSink
 
 from .cost import amplification, cost, mean_rise_pct
@@ -104,7 +104,7 @@ class LearningController(Controller):
         self.beats_seen += 1
         if p.size < 10:
             return None
-        return (p, *mean_and_amplitude(p))
+        return (p, *mean_and_p2p(p))
 
     def _on_period(self, period: BeatView) -> None:
         beat = self._beat_icp()
@@ -131,7 +131,7 @@ class LearningController(Controller):
             self.base_mean = float(np.mean(self.baseline_means))
             self.base_amp = float(np.mean(self.baseline_amps))
             self.out.info(baseline_end_s=period.end_s, baseline_mean_mmHg=self.base_mean,
-                          baseline_amp_mmHg=self.base_amp, amp_ref_mmHg=2.0 * self.base_amp)
+                          baseline_p2p_mmHg=self.base_amp, p2p_ref_mmHg=2.0 * self.base_amp)
             self.say(f"baseline: mean {self.base_mean:.3f} mmHg, peak-to-peak {self.base_amp:.3f} mmHg"
                      f" over {len(self.baseline_means)} beats")
             self.phase = "learning"
@@ -159,14 +159,14 @@ class LearningController(Controller):
                                     conv, mean, amp, J))
         if it.counted_periods >= spec.periods:
             it.J = float(np.mean(it.costs))
-            it.amp_mmHg, it.mean_mmHg = float(np.mean(it.amps)), float(np.mean(it.means))
+            it.p2p_mmHg, it.mean_mmHg = float(np.mean(it.amps)), float(np.mean(it.means))
             it.end_s = period.end_s
             for row in it.periods:  # written with their iteration: one slow tick, not many
                 self.out.period(row)
             self.out.iteration(it)
             t0 = time.perf_counter()
             self.learner.tell([it.delay_s, it.magnitude_mm], self._counted_context(it), it.J,
-                              {"amplification": amplification(it.amp_mmHg, self.base_amp),
+                              {"amplification": amplification(it.p2p_mmHg, self.base_amp),
                                "mean_increase_mmHg": it.mean_mmHg - self.base_mean,
                                "baseline_mean_mmHg": self.base_mean,
                                "settled": float(it.settled)})
@@ -180,7 +180,7 @@ class LearningController(Controller):
             self.gp_s += time.perf_counter() - t0
             self.say(f"iteration {it.iteration:2d}/{spec.iterations}: delay {it.delay_s:.3f} s, "
                      f"magnitude {it.magnitude_mm:.3f} mm -> J {it.J:+.4f} "
-                     f"(amplification {amplification(it.amp_mmHg, self.base_amp):.3f}, settle {it.settle_periods}"
+                     f"(amplification {amplification(it.p2p_mmHg, self.base_amp):.3f}, settle {it.settle_periods}"
                      f"{'' if it.settled else ', NOT settled'}); best J {best.J:+.4f} at "
                      f"({best.delay_s:.3f} s, {best.magnitude_mm:.3f} mm)")
 
@@ -242,7 +242,7 @@ class LearningController(Controller):
         self.final_means.append(mean)
         self.final_amps.append(amp)
         icp = self.summary_blocks()["icp"]
-        self.out.info(**{k: icp[k] for k in ("actuated_mean_mmHg", "actuated_amp_mmHg",
+        self.out.info(**{k: icp[k] for k in ("actuated_mean_mmHg", "actuated_p2p_mmHg",
                                              "amplification", "max_mean_increase_pct")})
         if len(self.final_means) >= self.spec.final_periods:
             self.out.info(final_end_s=period.end_s)
@@ -273,11 +273,11 @@ class LearningController(Controller):
                          "max_mean_increase_during_learning_pct": float(max(
                              mean_rise_pct(it.mean_mmHg, self.base_mean)
                              for it in done))}
-        icp = {"baseline_mean_mmHg": self.base_mean, "baseline_amp_mmHg": self.base_amp}
+        icp = {"baseline_mean_mmHg": self.base_mean, "baseline_p2p_mmHg": self.base_amp}
         if self.final_means:
             means = np.array(self.final_means)
             icp |= {"actuated_mean_mmHg": float(means.mean()),
-                    "actuated_amp_mmHg": float(np.mean(self.final_amps)),
+                    "actuated_p2p_mmHg": float(np.mean(self.final_amps)),
                     "amplification": amplification(np.mean(self.final_amps), self.base_amp),
                     "max_mean_increase_pct": mean_rise_pct(means.max(), self.base_mean),
                     "final_periods": len(self.final_means)}

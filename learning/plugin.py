@@ -107,8 +107,8 @@ class EpisodicLearnerPlugin(LearnerPlugin):
             return []
         tb = learning.get("theta_best", {})
         return [f"ICP baseline: mean {icp['baseline_mean_mmHg']:.3f} mmHg, peak-to-peak "
-                f"{icp['baseline_amp_mmHg']:.3f} mmHg; actuated: mean "
-                f"{icp['actuated_mean_mmHg']:.3f} mmHg, peak-to-peak {icp['actuated_amp_mmHg']:.3f} mmHg",
+                f"{icp['baseline_p2p_mmHg']:.3f} mmHg; actuated: mean "
+                f"{icp['actuated_mean_mmHg']:.3f} mmHg, peak-to-peak {icp['actuated_p2p_mmHg']:.3f} mmHg",
                 f"amplification {icp['amplification']:.3f}, max mean increase "
                 f"{icp['max_mean_increase_pct']:.2f} %, after {learning.get('iterations')} "
                 f"iterations; best delay {tb.get('delay_s', nan):.3f} s, magnitude "

@@ -210,8 +210,8 @@ def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> lis
     if not math.isnan(b0) and b1 > t0:
         ax_icp.axvspan(max(b0, t0), min(b1, end), color="0.5", alpha=0.12, lw=0)
     ax_icp.axvspan(start, end, color="C3", alpha=0.07, lw=0)
-    parts = [("baseline", t0, start, info.baseline_mean_mmHg, info.baseline_amp_mmHg, "0.3"),
-             ("actuated", start, end, info.actuated_mean_mmHg, info.actuated_amp_mmHg, "C3")]
+    parts = [("baseline", t0, start, info.baseline_mean_mmHg, info.baseline_p2p_mmHg, "0.3"),
+             ("actuated", start, end, info.actuated_mean_mmHg, info.actuated_p2p_mmHg, "C3")]
     for label, s, e, mean, amp, color in parts:
         if not math.isnan(mean):
             ax_icp.hlines(mean, s, e, colors=color, linestyles="--", lw=1.1)
@@ -234,8 +234,8 @@ def table3(f: h5py.File, out: Path) -> list[Path]:
     a = read_info(f)
     it = read_table(f, IterationRow)
     rows = [
-        ("baseline peak-to-peak ICP", "mmHg", a.baseline_amp_mmHg, ".2f"),
-        ("actuated peak-to-peak ICP", "mmHg", a.actuated_amp_mmHg, ".2f"),
+        ("baseline peak-to-peak ICP", "mmHg", a.baseline_p2p_mmHg, ".2f"),
+        ("actuated peak-to-peak ICP", "mmHg", a.actuated_p2p_mmHg, ".2f"),
         ("amplification factor", "-", a.amplification, ".2f"),
         ("baseline mean ICP", "mmHg", a.baseline_mean_mmHg, ".2f"),
         ("max. absolute mean ICP increase", "mmHg",

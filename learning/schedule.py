@@ -86,7 +86,7 @@ class EvaluationRow:
     end_s: float = col("s")
     heart_rate_bpm: float = col("1/min")  # of the beat, from its RR interval
     mean_mmHg: float = col("mmHg")
-    amp_mmHg: float = col("mmHg")
+    p2p_mmHg: float = col("mmHg")
     delay_s: float = col("s")
     magnitude_mm: float = col("mm")
 
@@ -103,11 +103,11 @@ def evaluation_entries(rows: EvaluationRow, stages: Sequence[dict]) -> list[dict
         ctx = (stage == i) & (kind == 1)
         if not base.any() or not ctx.any():
             continue
-        b_amp = float(np.mean(np.asarray(rows.amp_mmHg)[base]))
+        b_amp = float(np.mean(np.asarray(rows.p2p_mmHg)[base]))
         b_mean = float(np.mean(np.asarray(rows.mean_mmHg)[base]))
 
         def score(sel):
-            amp = amplification(np.mean(np.asarray(rows.amp_mmHg)[sel]), b_amp)
+            amp = amplification(np.mean(np.asarray(rows.p2p_mmHg)[sel]), b_amp)
             rise = mean_rise_pct(np.max(np.asarray(rows.mean_mmHg)[sel]), b_mean)
             return amp, rise
 

@@ -50,16 +50,16 @@ def per_beat(time: np.ndarray, x: np.ndarray, beats: np.ndarray) -> dict[str, np
         if seg.size:
             rows.append((a, seg.mean(), np.ptp(seg)))
     table = np.array(rows, dtype=float).reshape(-1, 3)
-    return {"start_s": table[:, 0], "mean": table[:, 1], "amp": table[:, 2]}
+    return {"start_s": table[:, 0], "mean": table[:, 1], "p2p": table[:, 2]}
 
 
 def load_table(f: h5py.File) -> tuple[dict[str, np.ndarray], str]:
     """The per-beat table and where it came from."""
     beats = f.get("beats")
-    if beats is not None and all(k in beats for k in ("start_s", "mean", "amp")) \
+    if beats is not None and all(k in beats for k in ("start_s", "mean", "p2p")) \
             and beats["start_s"].shape[0] > 0:
-        n = min(beats[k].shape[0] for k in ("start_s", "mean", "amp"))
-        return {k: beats[k][:n] for k in ("start_s", "mean", "amp")}, "/beats"
+        n = min(beats[k].shape[0] for k in ("start_s", "mean", "p2p"))
+        return {k: beats[k][:n] for k in ("start_s", "mean", "p2p")}, "/beats"
     names = channels(f)
     icp, ecg = roles(f).get("icp"), roles(f).get("ecg")
     if icp not in names or ecg not in names:
@@ -82,14 +82,14 @@ def main(argv: list[str] | None = None) -> int:
     except (OSError, KeyError, RunFileError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1
-    rows = list(zip(table["start_s"], table["mean"], table["amp"]))
+    rows = list(zip(table["start_s"], table["mean"], table["p2p"]))
     print(f"# {args.run}: {len(rows)} beats, {source}")
     print(f"{'beat':>5} {'start_s':>9} {'mean_mmHg':>10} {'p2p_mmHg':>9}")
     for i, (start, mean, amp) in enumerate(rows, 1):
         print(f"{i:5d} {start:9.3f} {mean:10.4f} {amp:9.4f}")
     if rows:
         print(f"mean over {len(rows)} beats: ICP {np.mean(table['mean']):.4f} mmHg, "
-              f"peak-to-peak {np.mean(table['amp']):.4f} mmHg")
+              f"peak-to-peak {np.mean(table['p2p']):.4f} mmHg")
     if args.csv:
         with open(args.csv, "w", newline="") as fh:
             w = csv.writer(fh)

@@ -26,7 +26,7 @@ def stats(fmu_dir, hr, phantom, shape=None, duration=10.0):
 def test_resting_icp_is_calibrated(fmu_dir, phantom, hr):
     s, res = stats(fmu_dir, hr, phantom)
     assert s.mean_mmHg == pytest.approx(15.0, abs=0.3)
-    assert s.amp_mmHg == pytest.approx(1.0, abs=0.1)
+    assert s.p2p_mmHg == pytest.approx(1.0, abs=0.1)
     assert res["Phantom.ecg"].max() == pytest.approx(1.0, abs=0.05)  # R wave, 1 mV
 
 
@@ -38,7 +38,7 @@ def test_a_pulse_near_the_papers_optimum_doubles_the_amplitude(fmu_dir, hr):
     for delay in (0.04, 0.06, 0.08, 0.10):
         for mag in (0.9, 1.0, 1.1):
             s, res = stats(fmu_dir, hr, "Phantom", PulseShape(delay_s=delay, magnitude_mm=mag))
-            amp = s.amp_mmHg / rest.amp_mmHg
+            amp = s.p2p_mmHg / rest.p2p_mmHg
             rise = 100 * (s.mean_mmHg - rest.mean_mmHg) / rest.mean_mmHg
             if abs(amp - 2.0) <= 0.1 and rise <= 1.5 and (best is None or abs(amp - 2) < best[0]):
                 best = (abs(amp - 2.0), delay, mag, amp, rise)
@@ -48,8 +48,8 @@ def test_a_pulse_near_the_papers_optimum_doubles_the_amplitude(fmu_dir, hr):
 
 def test_amplification_grows_with_magnitude_and_depends_on_delay(fmu_dir):
     rest, _ = stats(fmu_dir, 60.0, "Phantom")
-    amps = {(d, m): stats(fmu_dir, 60.0, "Phantom", PulseShape(delay_s=d, magnitude_mm=m))[0].amp_mmHg
-            / rest.amp_mmHg for d in (0.0, 0.1) for m in (0.4, 0.8, 1.2)}
+    amps = {(d, m): stats(fmu_dir, 60.0, "Phantom", PulseShape(delay_s=d, magnitude_mm=m))[0].p2p_mmHg
+            / rest.p2p_mmHg for d in (0.0, 0.1) for m in (0.4, 0.8, 1.2)}
     for d in (0.0, 0.1):
         assert amps[(d, 0.4)] < amps[(d, 0.8)] < amps[(d, 1.2)]
     assert amps[(0.1, 1.2)] > amps[(0.0, 1.2)] + 0.3  # timing matters: learnable
@@ -58,5 +58,5 @@ def test_amplification_grows_with_magnitude_and_depends_on_delay(fmu_dir):
 def test_stiff_phantom_doubles_with_a_smaller_pulse(fmu_dir):
     rest, _ = stats(fmu_dir, 90.0, "PhantomStiff")
     s, _ = stats(fmu_dir, 90.0, "PhantomStiff", PulseShape(delay_s=0.06, magnitude_mm=0.4))
-    amp = s.amp_mmHg / rest.amp_mmHg
+    amp = s.p2p_mmHg / rest.p2p_mmHg
     assert 1.7 < amp < 2.6  # the same 0.4 mm pulse gives ~1.4x in the compliant phantom

@@ -171,7 +171,10 @@ def test_beat_table_and_the_summary_icp_block(tmp_path):
         table = beat_table(f, roles)
         np.testing.assert_allclose(table["start_s"], [0.25, 1.25, 2.25], rtol=1e-12)
         np.testing.assert_allclose(table["mean"], [10.0, 11.0, 12.0], rtol=1e-12)
-        np.testing.assert_allclose(table["amp"], [1.0, 1.0, 1.0], rtol=1e-12)
+        np.testing.assert_allclose(table["p2p"], [1.0, 1.0, 1.0], rtol=1e-12)
+        # a square wave of half-height 0.5: its fundamental has amplitude 4 * 0.5 / pi
+        np.testing.assert_allclose(table["amp"], 2.0 / np.pi, rtol=2e-3)
+        assert np.isnan(table["p2_p1"]).all()  # flat tops: no P1 or P2
         assert beat_table(f, {"icp": "P.icp"}) is None and beat_table(f, {"icp": "X", "ecg": "P.ecg"}) is None
         assert beat_table(f, {"ecg": "P.ecg"}) is None and beat_table(f, {"icp": "P.icp", "ecg": "X"}) is None
 
@@ -190,7 +193,7 @@ def test_beat_table_and_the_summary_icp_block(tmp_path):
         icp_block = out["icp"]
         assert icp_block["channel"] == "P.icp" and icp_block["beats"] == 3
         assert icp_block["beat_mean_mmHg"] == pytest.approx(11.0, rel=1e-12)
-        assert icp_block["beat_amp_mmHg"] == pytest.approx(1.0, rel=1e-12)
+        assert icp_block["beat_p2p_mmHg"] == pytest.approx(1.0, rel=1e-12)
         assert icp_block["mean_mmHg"] == pytest.approx(icp.mean(), rel=1e-12)
         assert (icp_block["min_mmHg"], icp_block["max_mmHg"]) == (icp.min(), icp.max())
         assert out["tracking"] == {} and out["learning"] == {}

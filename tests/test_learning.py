@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from icpwb.control.metrics import lowest_position
-from icpwb.cosim.results.beats import mean_and_amplitude
+from icpwb.cosim.results.beats import mean_and_p2p
 from icpwb.cosim.plugins import Learner, LimitView, Roles, RunContext
 from icpwb.cosim.results.recorder import open_run
 from icpwb.cosim.run.runner import run_scenario
@@ -24,7 +24,7 @@ SCENARIOS = SCENARIO_DIR
 
 def test_cost_on_hand_computed_beats():
     p = np.array([15.0, 15.5, 16.0, 15.0])  # mean 15.375, peak-to-peak 1.0
-    assert mean_and_amplitude(p) == (15.375, 1.0)
+    assert mean_and_p2p(p) == (15.375, 1.0)
     # amp_ref 2, baseline mean 15: J = -(1 - 2)^2 - lambda * E, E = 0 + 0.25 + 1 + 0 = 1.25
     assert cost(p, 2.0, 15.0, 1.0, "sum") == pytest.approx(-1.0 - 1.25)
     assert cost(p, 2.0, 15.0, 1.0, "mean") == pytest.approx(-1.0 - 1.25 / 4)
@@ -112,7 +112,7 @@ def test_algorithm_1_writes_each_iteration_as_it_finishes(tmp_path):
     lb, ib = blocks["learning"], blocks["icp"]
     assert lb["iterations"] == 6 and lb["complete"] and lb["unsettled_iterations"] == 0
     assert ib["baseline_mean_mmHg"] == pytest.approx(15.0, abs=0.01)
-    assert ib["baseline_amp_mmHg"] == pytest.approx(1.0, abs=0.01)
+    assert ib["baseline_p2p_mmHg"] == pytest.approx(1.0, abs=0.01)
     assert ctrl.summary()["learner"]["told"] == 6 and ctrl.summary()["kind"] == "fake"
 
     it, per, info = read_table(f, IterationRow), read_table(f, PeriodRow), read_info(f)
@@ -122,7 +122,7 @@ def test_algorithm_1_writes_each_iteration_as_it_finishes(tmp_path):
     assert np.all(np.diff(per.start_s) > 0) and np.all(it.end_s > it.start_s)
     assert (info.theta_best_delay_s, info.theta_best_magnitude_mm, info.J_best) == (
         lb["theta_best"]["delay_s"], lb["theta_best"]["magnitude_mm"], lb["J_best"])
-    assert info.amplification == ib["amplification"] and info.amp_ref_mmHg == 2 * ib["baseline_amp_mmHg"]
+    assert info.amplification == ib["amplification"] and info.p2p_ref_mmHg == 2 * ib["baseline_p2p_mmHg"]
     assert info.beta == 2.0 and info.periods_per_iteration == 2
     assert info.baseline_end_s == it.start_s[0] and info.final_start_s < info.final_end_s
     grid_d, grid_m, snap, post = read_posterior(f)
@@ -162,11 +162,11 @@ def test_short_learning_run_writes_its_groups_and_summary(short_run):
     lb, ib = summary["learning"], summary["icp"]
     assert lb["iterations"] == 4 and lb["complete"]
     assert set(lb["theta_best"]) == {"delay_s", "magnitude_mm"} and "J_best" in lb
-    for key in ("baseline_mean_mmHg", "baseline_amp_mmHg", "actuated_mean_mmHg", "actuated_amp_mmHg",
+    for key in ("baseline_mean_mmHg", "baseline_p2p_mmHg", "actuated_mean_mmHg", "actuated_p2p_mmHg",
                 "amplification", "max_mean_increase_pct"):
         assert key in ib and np.isfinite(ib[key])
     assert ib["baseline_mean_mmHg"] == pytest.approx(15.0, abs=0.3)
-    assert ib["baseline_amp_mmHg"] == pytest.approx(1.0, abs=0.1)
+    assert ib["baseline_p2p_mmHg"] == pytest.approx(1.0, abs=0.1)
     cv = summary["constraint_violations"]
     assert cv["position"] == cv["velocity"] == cv["current"] == 0
     # The run stopped when learning was done, well before the scenario's 600 s.

@@ -152,8 +152,8 @@ def test_learner_plugins_write_their_summary_lines():
     from icpwb.learning.learners import ContextualUCBPlugin
 
     summary = {"learning": {"iterations": 4, "theta_best": {"delay_s": 0.0812, "magnitude_mm": 0.9}},
-               "icp": {"baseline_mean_mmHg": 15.0, "baseline_amp_mmHg": 1.0,
-                       "actuated_mean_mmHg": 15.15, "actuated_amp_mmHg": 2.05,
+               "icp": {"baseline_mean_mmHg": 15.0, "baseline_p2p_mmHg": 1.0,
+                       "actuated_mean_mmHg": 15.15, "actuated_p2p_mmHg": 2.05,
                        "amplification": 2.05, "max_mean_increase_pct": 1.0}}
     final = ["ICP baseline: mean 15.000 mmHg, peak-to-peak 1.000 mmHg; actuated: mean 15.150 "
              "mmHg, peak-to-peak 2.050 mmHg",

@@ -99,13 +99,13 @@ def _write_run(path: Path, learning: bool = True) -> dict:
     tc = np.arange(0.0, FINAL[1], 1e-2)
 
     final_amp = BASE_AMP * gain[best]
-    info = Info(baseline_mean_mmHg=BASE_MEAN, baseline_amp_mmHg=BASE_AMP, amp_ref_mmHg=BASE_AMP,
+    info = Info(baseline_mean_mmHg=BASE_MEAN, baseline_p2p_mmHg=BASE_AMP, p2p_ref_mmHg=BASE_AMP,
                 cost_lambda=0.5, beta=BETA, n_random=float(N_RANDOM),
                 theta_best_delay_s=theta[best, 0], theta_best_magnitude_mm=theta[best, 1],
                 J_best=float(_score(*theta[best])), baseline_start_s=BASELINE[0],
                 baseline_end_s=BASELINE[1], final_start_s=FINAL[0], final_end_s=FINAL[1],
                 actuated_mean_mmHg=BASE_MEAN * (1 + 0.1 * (gain[best] - 1)),
-                actuated_amp_mmHg=final_amp, amplification=final_amp / BASE_AMP,
+                actuated_p2p_mmHg=final_amp, amplification=final_amp / BASE_AMP,
                 max_mean_increase_pct=10.0 * (gain.max() - 1))
     n_per = int(ITER_LEN / PERIOD)
     J = _score(*theta.T)
@@ -114,7 +114,7 @@ def _write_run(path: Path, learning: bool = True) -> dict:
                   for k in range(N_ITER)]
     periods = [PeriodRow(LEARN_START + PERIOD * q, LEARN_START + PERIOD * (q + 1), q // n_per + 1,
                          int(q % n_per > 0), 0.05 * np.exp(-(q % n_per)),
-                         iterations[q // n_per].mean_mmHg, iterations[q // n_per].amp_mmHg,
+                         iterations[q // n_per].mean_mmHg, iterations[q // n_per].p2p_mmHg,
                          J[q // n_per]) for q in range(N_ITER * n_per)]
 
     with h5py.File(path, "w") as f:

@@ -199,7 +199,7 @@ def test_fmi3_cs_and_fmi2_me_of_the_same_phantom_agree_in_co_simulation(fmus, fm
                               ("me2", fmus[("phantom", 2)], ", interface: me")):
         s, tr = run_traces(si_plant(fmu, f"agree_{label}", extra, duration=10.0, position=0.9, seed=0),
                            tmp_path)
-        means[label] = (s["icp"]["mean_mmHg"], s["icp"]["beat_amp_mmHg"], tr)
+        means[label] = (s["icp"]["mean_mmHg"], s["icp"]["beat_p2p_mmHg"], tr)
     (m_cs, a_cs, tr_cs), (m_me, a_me, tr_me) = means["cs3"], means["me2"]
     assert abs(m_cs - m_me) < 0.05 and abs(a_cs - a_me) < 0.05
     assert m_cs > 15.2  # the balloon at 0.9 mm raised the mean

@@ -457,7 +457,7 @@ def test_the_printed_summary_takes_each_plugins_lines_and_survives_a_broken_hook
             return summary["nope"]
 
     s = {"scenario": "s", "status": "complete", "icp": {"beats": 3, "beat_mean_mmHg": 15.0,
-                                                        "beat_amp_mmHg": 1.0},
+                                                        "beat_p2p_mmHg": 1.0},
          "constraint_violations": {"icp": 0}, "run_file": "r.h5"}
     print_summary(s, [Broken(), Lines(), object()])
     assert capsys.readouterr().out.splitlines()[1:] == [

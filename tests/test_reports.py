@@ -184,14 +184,14 @@ def test_a_window_outside_the_run_is_one_line_error(runs, capsys):
 def test_per_beat_figure_draws_the_beats_table_in_its_window(runs):
     t0, t1 = 20.0, 60.0
     with h5py.File(runs["plant"], "r") as f:
-        b = {k: f["beats"][k][:] for k in ("start_s", "mean", "amp")}
+        b = {k: f["beats"][k][:] for k in ("start_s", "mean", "p2p")}
         fig = draw_beats(f, t0, t1)
     ax_m, ax_a = fig.axes
     sel = (b["start_s"] >= t0) & (b["start_s"] <= t1)
     assert 39 <= sel.sum() <= 41  # 60 BPM
     np.testing.assert_array_equal(ax_m.lines[0].get_xdata(), b["start_s"][sel])
     np.testing.assert_array_equal(ax_m.lines[0].get_ydata(), b["mean"][sel])
-    np.testing.assert_array_equal(ax_a.lines[0].get_ydata(), b["amp"][sel])
+    np.testing.assert_array_equal(ax_a.lines[0].get_ydata(), b["p2p"][sel])
     assert "mean ICP" in ax_m.get_ylabel() and "peak-to-peak" in ax_a.get_ylabel()
     assert ax_a.get_xlim() == (t0, t1)
     _close(fig)
@@ -246,7 +246,7 @@ def _write_batch_csv(folder: Path, runs: dict) -> list[dict]:
         rows.append({HR: key[1], POSITION: key[2], "label": run.parent.name,
                      "status": s["status"], "stop_reason": "duration",
                      "icp_mean_mmHg": s["icp"]["beat_mean_mmHg"],
-                     "icp_p2p_mmHg": s["icp"]["beat_amp_mmHg"], "amplification": "",
+                     "icp_p2p_mmHg": s["icp"]["beat_p2p_mmHg"], "amplification": "",
                      "max_mean_increase_pct": "", "nrmse_pct": "",
                      "violations": sum(v for v in cv.values() if v is not None),
                      "realtime_factor": s["real_time_factor"], "run_file": str(run)})

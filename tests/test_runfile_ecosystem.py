@@ -76,7 +76,7 @@ def test_open_run_gives_time_indexed_views_of_a_real_run(fmu_dir, tmp_path):
         assert tr["Phantom.icp"].attrs["units"] == "mmHg" and "unit" not in tr["Phantom.icp"].attrs
         assert r.controller.sizes["time"] == len(f["controller/time"])
         beats = r.beats
-        assert beats.index.name == "start_s" and sorted(beats.columns) == ["amp", "mean"]
+        assert beats.index.name == "start_s" and sorted(beats.columns) == ["amp", "mean", "p1_s", "p2_p1", "p2_s", "p2p"]
         np.testing.assert_array_equal(beats["mean"].to_numpy(), f["beats/mean"][:])
         assert beats.attrs["units"]["mean"] == "mmHg"
         assert r.summary["status"] == "complete"

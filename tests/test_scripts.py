@@ -107,7 +107,7 @@ def test_beat_table_computed_from_ecg_when_beats_missing(runs, tmp_path):
     run = tmp_path / "run.h5"
     shutil.copy(runs["files"][0], run)
     with h5py.File(run, "r+") as f:
-        reference = {k: f["beats"][k][:] for k in ("start_s", "mean", "amp")}
+        reference = {k: f["beats"][k][:] for k in ("start_s", "mean", "p2p")}
         del f["beats"]
     out = ok(script("beat_table.py", run, "--csv", tmp_path / "beats.csv", cwd=tmp_path))
     assert "computed from Phantom.icp and Phantom.ecg" in out
@@ -117,7 +117,7 @@ def test_beat_table_computed_from_ecg_when_beats_missing(runs, tmp_path):
     # the numpy R-peak detector finds the same beats as the workbench's own (scipy) one
     np.testing.assert_allclose(table[:, 1], reference["start_s"], atol=1e-12)
     np.testing.assert_allclose(table[:, 2], reference["mean"], atol=1e-9)
-    np.testing.assert_allclose(table[:, 3], reference["amp"], atol=1e-9)
+    np.testing.assert_allclose(table[:, 3], reference["p2p"], atol=1e-9)
 
 
 def test_compare_same_scenario_and_seed_is_identical(runs, tmp_path):

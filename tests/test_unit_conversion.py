@@ -110,7 +110,7 @@ def test_si_phantom_gives_the_builtin_plant_in_other_units(si, fmu_dir, tmp_path
         assert np.max(np.abs(f["traces/Balloon.volume"][:] - g["traces/Balloon.volume"][:])) < 1e-12
         assert f["traces/Brain.beats"][-1] == 5  # R peaks at 0.3 + k s
     assert s["icp"]["mean_mmHg"] == pytest.approx(b["icp"]["mean_mmHg"], abs=1e-9)
-    assert s["icp"]["beat_amp_mmHg"] == pytest.approx(b["icp"]["beat_amp_mmHg"], abs=1e-9)
+    assert s["icp"]["beat_p2p_mmHg"] == pytest.approx(b["icp"]["beat_p2p_mmHg"], abs=1e-9)
     assert s["icp"]["beats"] == b["icp"]["beats"] == 4
     assert "warnings" not in s
 

@@ -134,3 +134,29 @@ def test_summary_fields():
          for h, mu in ((2.0, 0.25), (1.5, 0.45))]
     assert s["amp_mmHg"] == pytest.approx(abs(sum(c)), rel=1e-3)
     assert "rap" not in s  # 8 s is too short
+
+
+def test_beat_table_holds_amp_p2_p1_and_the_wave_times():
+    """/beats' per-beat columns on a train whose waves are known, 1.2 s beats: a foot 0.1
+    below the floor of 8 at 0.05 s, P1 of height 2 at 0.25 s, P2 of 1.5 at 0.45 s."""
+    from icpwb.cosim.results.beats import COLUMNS, per_beat
+    rr = 1.2
+    waves = ((-0.1, 0.05, 0.01), (2.0, 0.25, 0.03), (1.5, 0.45, 0.03))  # (height, centre, sigma)
+    t = np.arange(0.0, 6 * rr, DT)
+    p = 8.0 + sum(h * gauss(t % rr, mu, sd) for h, mu, sd in waves)
+    table = per_beat(t, p, np.arange(0.0, 6 * rr + 1e-9, rr))
+    assert list(table) == [name for name, _ in COLUMNS] and table["start_s"].size == 6
+    np.testing.assert_allclose(table["p1_s"], 0.25, atol=DT)
+    np.testing.assert_allclose(table["p2_s"], 0.45, atol=DT)
+    np.testing.assert_allclose(table["p2_p1"], 1.6 / 2.1, rtol=1e-4)
+    np.testing.assert_allclose(table["p2p"], 2.1, atol=1e-3)
+    # each bump's Fourier coefficient at 1/rr, summed as phasors
+    c = sum(2 * h * np.sqrt(2 * np.pi) * sd * np.exp(-0.5 * (2 * np.pi * sd / rr) ** 2)
+            * np.exp(-2j * np.pi * mu / rr) / rr for h, mu, sd in waves)
+    np.testing.assert_allclose(table["amp"], abs(c), rtol=1e-3)
+
+
+def test_beat_without_waves_has_nan_times():
+    t = np.arange(0.0, 1.0, DT)
+    amp, ratio, t1, t2 = wf.beat_waves(t, 5 + gauss(t, 0.3, 0.05), 0.0, 1.0)
+    assert np.isnan(ratio) and np.isnan(t1) and np.isnan(t2) and amp > 0

@@ -1,14 +1,22 @@
 """Per-beat statistics of a pressure trace: the one place they are computed.
 
 A beat runs from one R peak (or trigger) to the next; its mean and peak-to-peak are
-what the metrics, the `/beats` table, the calibration checks and the learning cost use.
+what the metrics, the `/beats` table, the calibration checks and the learning cost use,
+and its clinical waveform metrics (AMP, P2/P1) come from icpwb.cosim.results.waveform.
 """
 from __future__ import annotations
 
 import numpy as np
 
+from .waveform import beat_waves
 
-def mean_and_amplitude(p: np.ndarray) -> tuple[float, float]:
+# The /beats columns, in order: (name, unit). p2p: peak-to-peak; amp: first-harmonic
+# amplitude (AMP); p1_s, p2_s: the P1 and P2 peaks' times after the beat's start.
+COLUMNS = (("start_s", "s"), ("mean", "mmHg"), ("p2p", "mmHg"), ("amp", "mmHg"),
+           ("p2_p1", "1"), ("p1_s", "s"), ("p2_s", "s"))
+
+
+def mean_and_p2p(p: np.ndarray) -> tuple[float, float]:
     """(mean, peak-to-peak) of one beat's samples."""
     p = np.asarray(p, float)
     return float(p.mean()), float(p.max() - p.min())
@@ -54,11 +62,12 @@ def r_peaks(time: np.ndarray, ecg: np.ndarray, min_rr_s: float = 0.3) -> np.ndar
 
 
 def per_beat(time: np.ndarray, x: np.ndarray, beats: np.ndarray) -> dict[str, np.ndarray]:
-    """Start time, mean and peak-to-peak of x over [beat k, beat k+1)."""
+    """The `COLUMNS` of x over each beat [beat k, beat k+1) that holds samples (time sorted)."""
+    time, x = np.asarray(time, float), np.asarray(x, float)
     rows = []
     for a, b in zip(beats[:-1], beats[1:]):
-        m = (time >= a) & (time < b)
-        if m.any():
-            rows.append((a, *mean_and_amplitude(x[m])))
-    table = np.array(rows, dtype=float).reshape(-1, 3)
-    return {"start_s": table[:, 0], "mean": table[:, 1], "amp": table[:, 2]}
+        lo, hi = np.searchsorted(time, a, "left"), np.searchsorted(time, b, "left")
+        if hi > lo:
+            rows.append((a, *mean_and_p2p(x[lo:hi]), *beat_waves(time, x, a, b)))
+    table = np.array(rows, dtype=float).reshape(-1, len(COLUMNS))
+    return {name: table[:, k] for k, (name, _) in enumerate(COLUMNS)}

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .beats import per_beat, r_peaks
+from .waveform import waveform_fields
 
 
 def percentiles_us(samples: np.ndarray) -> dict:
@@ -74,12 +75,12 @@ def summarise(f, roles: dict[str, str], limits: dict, references: dict[str, str]
                "max_mmHg": float(p.max())}
         table = beats if beats is not None else beat_table(f, roles)
         if table is not None:
-            if table["amp"].size:
-                icp["beats"] = int(table["amp"].size)
+            if table["p2p"].size:
+                icp["beats"] = int(table["p2p"].size)
                 icp["beat_mean_mmHg"] = float(table["mean"].mean())
-                icp["beat_amp_mmHg"] = float(table["amp"].mean())
-                from .waveform import waveform_summary  # the clinical fields: amp_mmHg, p2_p1, rap
-                icp.update(waveform_summary(time, p, table["start_s"]))
+                icp["beat_p2p_mmHg"] = float(table["p2p"].mean())
+                # the clinical fields amp_mmHg, p2_p1, rap, from the same per-beat table
+                icp.update(waveform_fields(time, p, table["start_s"], table["amp"], table["p2_p1"]))
     out["icp"] = icp
     out["tracking"] = tracking_block(f, roles, references)
     out["learning"] = {}

@@ -21,6 +21,7 @@ import numpy as np
 from icpwb.cosim import plugins
 from .figures import (MIN_PX_PER_BEAT, axes_width_px, draw_series, needs_envelope, pyplot,
                       save_figure, window)
+from .beats import COLUMNS as BEAT_COLUMNS
 from .metrics import beat_table
 from .recorder import open_run, run_info
 
@@ -79,14 +80,16 @@ def beat_starts(f) -> np.ndarray | None:
 
 
 def per_beat_rows(f) -> dict[str, np.ndarray] | None:
-    """The /beats table (start_s, mean, amp), else computed from the ECG and ICP roles."""
-    if "beats" in f and all(k in f["beats"] for k in ("start_s", "mean", "amp")):
+    """The /beats table (icpwb.cosim.results.beats.COLUMNS), else computed from the ECG
+    and ICP roles (a live or killed file, or one written before a column existed)."""
+    names = [name for name, _ in BEAT_COLUMNS]
+    if "beats" in f and all(k in f["beats"] for k in names):
         b = f["beats"]
-        n = min(len(b[k]) for k in ("start_s", "mean", "amp"))
+        n = min(len(b[k]) for k in names)
         if n:
-            return {k: b[k][:n] for k in ("start_s", "mean", "amp")}
+            return {k: b[k][:n] for k in names}
     table = beat_table(f, roles_of(f))
-    return table if table is not None and table["amp"].size else None
+    return table if table is not None and table["p2p"].size else None
 
 
 def run_span(f) -> tuple[float, float]:
@@ -162,7 +165,7 @@ def draw_beats(f, t0: float | None = None, t1: float | None = None) -> Any | Non
     fig, (ax_m, ax_a) = plt.subplots(2, 1, sharex=True, figsize=(10, 4.6))
     start = rows["start_s"][sel]
     ax_m.plot(start, rows["mean"][sel], ".-", ms=3, lw=0.8)
-    ax_a.plot(start, rows["amp"][sel], ".-", ms=3, lw=0.8, color="C3")
+    ax_a.plot(start, rows["p2p"][sel], ".-", ms=3, lw=0.8, color="C3")
     ax_m.set_ylabel("per-beat mean ICP\n[mmHg]", fontsize=8)
     ax_a.set_ylabel("per-beat peak-to-peak ICP\n[mmHg]", fontsize=8)
     ax_a.set_xlabel("beat start [s]")
@@ -181,18 +184,22 @@ def beats_figure(f, out: Path, t0: float | None = None, t1: float | None = None)
 
 
 def beats_tables(f, out: Path) -> list[Path]:
+    """`beats.csv` and `beats.md`: the per-beat table (mean, peak-to-peak, AMP, P2/P1)."""
     table = beat_table(f, roles_of(f))
-    if table is None or not table["amp"].size:
+    if table is None or not table["p2p"].size:
         return []
     csv = out / "beats.csv"
     md = out / "beats.md"
-    rows = list(zip(table["start_s"], table["mean"], table["amp"]))
-    csv.write_text("beat,start_s,icp_mean_mmHg,icp_amp_mmHg\n" +
-                   "".join(f"{i},{s:.4f},{m:.4f},{a:.4f}\n" for i, (s, m, a) in enumerate(rows)))
-    lines = ["| beat | start [s] | mean ICP [mmHg] | peak-to-peak [mmHg] |", "|---:|---:|---:|---:|"]
-    lines += [f"| {i} | {s:.3f} | {m:.3f} | {a:.3f} |" for i, (s, m, a) in enumerate(rows)]
+    rows = list(zip(table["start_s"], table["mean"], table["p2p"], table["amp"], table["p2_p1"]))
+    csv.write_text("beat,start_s,icp_mean_mmHg,icp_p2p_mmHg,icp_amp_mmHg,icp_p2_p1\n" +
+                   "".join(f"{i},{s:.4f},{m:.4f},{a:.4f},{h:.4f},{r:.4f}\n"
+                           for i, (s, m, a, h, r) in enumerate(rows)))
+    lines = ["| beat | start [s] | mean ICP [mmHg] | peak-to-peak [mmHg] | AMP [mmHg] | P2/P1 |",
+             "|---:|---:|---:|---:|---:|---:|"]
+    lines += [f"| {i} | {s:.3f} | {m:.3f} | {a:.3f} | {h:.3f} | {r:.3f} |"
+              for i, (s, m, a, h, r) in enumerate(rows)]
     lines += ["", f"mean over {len(rows)} beats: {np.mean(table['mean']):.3f} mmHg, "
-                  f"peak-to-peak {np.mean(table['amp']):.3f} mmHg"]
+                  f"peak-to-peak {np.mean(table['p2p']):.3f} mmHg, AMP {np.nanmean(table['amp']):.3f} mmHg"]
     md.write_text("\n".join(lines) + "\n")
     return [csv, md]
 
@@ -317,7 +324,7 @@ def draw_icp_overlay(runs: list[tuple[str, object]], t0: float | None = None,
         if rows is not None:
             sel = (rows["start_s"] >= t0) & (rows["start_s"] <= t1)
             ax_m.plot(rows["start_s"][sel], rows["mean"][sel], ".-", ms=3, lw=0.8, color=color)
-            ax_a.plot(rows["start_s"][sel], rows["amp"][sel], ".-", ms=3, lw=0.8, color=color)
+            ax_a.plot(rows["start_s"][sel], rows["p2p"][sel], ".-", ms=3, lw=0.8, color=color)
     ax.set_ylabel("ICP [mmHg]")
     ax_m.set_ylabel("per-beat mean ICP\n[mmHg]", fontsize=8)
     ax_a.set_ylabel("per-beat peak-to-peak\nICP [mmHg]", fontsize=8)

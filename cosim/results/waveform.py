@@ -96,14 +96,21 @@ def p1_p2(p: np.ndarray, shoulder: float = 0.25, min_height: float = 0.1) -> tup
     return foot, foot + int(c[0]), foot + int(c[1])
 
 
-def p2_p1_ratio(p: np.ndarray, shoulder: float = 0.25) -> float:
-    """P2/P1 of one beat: heights above the foot; nan when P1 or P2 is not found."""
+def p2_p1_waves(p: np.ndarray, shoulder: float = 0.25) -> tuple[float, int, int]:
+    """(P2/P1, P1 index, P2 index) of one beat's samples: heights above the foot;
+    (nan, -1, -1) when P1 or P2 is not found."""
+    p = np.asarray(p, float)
     found = p1_p2(p, shoulder)
     if found is None:
-        return float("nan")
+        return float("nan"), -1, -1
     foot, i1, i2 = found
     h1 = p[i1] - p[foot]
-    return float((p[i2] - p[foot]) / h1) if h1 > 0 else float("nan")
+    return (float((p[i2] - p[foot]) / h1) if h1 > 0 else float("nan")), i1, i2
+
+
+def p2_p1_ratio(p: np.ndarray, shoulder: float = 0.25) -> float:
+    """P2/P1 of one beat: heights above the foot; nan when P1 or P2 is not found."""
+    return p2_p1_waves(p, shoulder)[0]
 
 
 def beat_p2_p1(time: np.ndarray, p: np.ndarray, beats: np.ndarray) -> np.ndarray:
@@ -113,19 +120,37 @@ def beat_p2_p1(time: np.ndarray, p: np.ndarray, beats: np.ndarray) -> np.ndarray
                     dtype=float)
 
 
+def beat_waves(time: np.ndarray, p: np.ndarray, start: float, end: float) -> tuple[float, float, float, float]:
+    """(AMP, P2/P1, P1 time, P2 time) of the beat [start, end); the times are seconds
+    after `start`, nan where the wave is not found."""
+    time, p = np.asarray(time, float), np.asarray(p, float)
+    s = _span(time, start, end)
+    ratio, i1, i2 = p2_p1_waves(p[s])
+    t1, t2 = ((float(time[s.start + i1] - start), float(time[s.start + i2] - start))
+              if i1 >= 0 else (float("nan"), float("nan")))
+    return first_harmonic_amplitude(time, p, start, end), ratio, t1, t2
+
+
 def rap(time: np.ndarray, p: np.ndarray, beats: np.ndarray, window_s: float = 6.0,
         n_windows: int = 40, amps: np.ndarray | None = None) -> float | None:
     """RAP: correlation of AMP and mean ICP over the last n_windows consecutive windows of
     window_s seconds (AMP of a window: the mean AMP of the beats that start in it). None
     when the record holds fewer windows with beats, or AMP or mean does not vary. `amps`:
     the beats' AMP, when the caller has it already."""
+    beats = np.asarray(beats, float)
+    amps = beat_amplitudes(time, p, beats) if amps is None else amps
+    return rap_of_beats(time, p, beats[:-1], amps, window_s, n_windows)
+
+
+def rap_of_beats(time: np.ndarray, p: np.ndarray, starts: np.ndarray, amps: np.ndarray,
+                 window_s: float = 6.0, n_windows: int = 40) -> float | None:
+    """`rap` from the beats' start times and their AMP (a per-beat table)."""
     if window_s <= 0 or n_windows < 3:
         raise ValueError(f"RAP needs window_s > 0 and n_windows >= 3, got {window_s}, {n_windows}")
-    time, p, beats = np.asarray(time, float), np.asarray(p, float), np.asarray(beats, float)
+    time, p = np.asarray(time, float), np.asarray(p, float)
+    starts, amps = np.asarray(starts, float), np.asarray(amps, float)
     if time.size < 2:
         return None
-    amps = beat_amplitudes(time, p, beats) if amps is None else np.asarray(amps, float)
-    starts = beats[:-1]
     edges = np.arange(time[0], time[-1] + 1e-12, window_s)
     amp_w, mean_w = [], []
     for a, b in zip(edges[:-1], edges[1:]):
@@ -163,17 +188,26 @@ def mean_rise_vs_rest_pct(time: np.ndarray, p: np.ndarray, start: float, end: fl
 
 
 def waveform_summary(time: np.ndarray, p: np.ndarray, beats: np.ndarray) -> dict:
-    """The summary's waveform fields: mean AMP over beats, median P2/P1 over the beats
-    where it is found (None if none), and RAP where the record is long enough."""
+    """The summary's waveform fields of the beats [beats[k], beats[k+1]): see
+    `waveform_fields`."""
     beats = np.asarray(beats, float)
-    out: dict = {}
     if beats.size < 2:
-        return out
-    amps = beat_amplitudes(time, p, beats)
-    ratios = beat_p2_p1(time, p, beats)
-    out["amp_mmHg"] = float(np.nanmean(amps)) if np.isfinite(amps).any() else None
-    out["p2_p1"] = float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else None
-    r = rap(time, p, beats, amps=amps)
+        return {}
+    return waveform_fields(time, p, beats[:-1], beat_amplitudes(time, p, beats),
+                           beat_p2_p1(time, p, beats))
+
+
+def waveform_fields(time: np.ndarray, p: np.ndarray, starts: np.ndarray, amps: np.ndarray,
+                    ratios: np.ndarray) -> dict:
+    """The summary's waveform fields from a per-beat table (start times, AMP, P2/P1):
+    `amp_mmHg` the mean AMP over beats, `p2_p1` the median P2/P1 over the beats where it
+    is found (None if none), and `rap` where the record is long enough."""
+    amps, ratios = np.asarray(amps, float), np.asarray(ratios, float)
+    if amps.size == 0:
+        return {}
+    out: dict = {"amp_mmHg": float(np.nanmean(amps)) if np.isfinite(amps).any() else None,
+                 "p2_p1": float(np.nanmedian(ratios)) if np.isfinite(ratios).any() else None}
+    r = rap_of_beats(time, p, starts, amps)
     if r is not None:
         out["rap"] = r
     return out

@@ -317,7 +317,7 @@ def index_row(item: RunItem, res: RunResult) -> dict[str, Any]:
         run_file = str(Path(item.out_dir) / item.name / "run.h5")
     row = {"label": item.name, "status": status, "stop_reason": stop_reason(item, s, status),
            "icp_mean_mmHg": icp.get("beat_mean_mmHg", icp.get("mean_mmHg")),
-           "icp_p2p_mmHg": icp.get("beat_amp_mmHg"),
+           "icp_p2p_mmHg": icp.get("beat_p2p_mmHg"),
            "amplification": icp.get("amplification"),
            "max_mean_increase_pct": icp.get("max_mean_increase_pct"),
            "nrmse_pct": tracking.get("nrmse_pct"),

@@ -23,6 +23,7 @@ from icpwb.cosim.fmi.fmu import FMUError
 from icpwb.errors import RunFailed  # noqa: F401 (callers import it from here)
 from icpwb.cosim.step.master import HB_OTHER, HB_PHASE, HB_WHAT, Interrupted, Master, StopFlag
 from icpwb.cosim.results.metrics import beat_table, summarise
+from icpwb.cosim.results.beats import COLUMNS as BEAT_COLUMNS
 from icpwb.cosim.plugins import (
     Controller,
     ControllerError,
@@ -219,7 +220,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                     "limits": {k: [lim.channel, lim.min, lim.max] for k, lim in sc.limits.items()},
                     "controller_type": sc.controller.type,
                 }, compress=sc.output.compress)
-                beats = recorder.table("beats", [("start_s", "s"), ("mean", "mmHg"), ("amp", "mmHg")])
+                beats = recorder.table("beats", list(BEAT_COLUMNS))
                 counters = master.run(recorder, progress, np.random.default_rng(sc.seed),
                                       signals.flag, hb)
                 status = "complete"
@@ -297,8 +298,8 @@ def _finish(recorder: Recorder, status: str, error, loaded: Loaded, controller, 
             refs = dict(controller.references) if controller is not None else {}
             table = beat_table(f, dict(sc.roles))  # computed once: summary and /beats
             results = summarise(f, dict(sc.roles), sc.limits, refs, wall, table)
-            if beats is not None and table is not None and table["amp"].size:
-                beats.extend(np.column_stack([table["start_s"], table["mean"], table["amp"]]))
+            if beats is not None and table is not None and table["p2p"].size:
+                beats.extend(np.column_stack([table[name] for name, _ in BEAT_COLUMNS]))
     except Exception as exc:  # the file may be damaged by the fault itself
         results["summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
     recorder.close(status, error, {"wall_time_s": wall, **(stop or {})})

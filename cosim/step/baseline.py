@@ -23,7 +23,7 @@ PLANT = [("Balloon", "load_force", "Motor", "load_force"),
 class BeatStats:
     heart_rate: float
     mean_mmHg: float
-    amp_mmHg: float  # mean over beats of (max - min) within each beat
+    p2p_mmHg: float  # mean over beats of (max - min) within each beat
     beats: int
 
 
@@ -34,7 +34,7 @@ def beat_stats(time: np.ndarray, icp: np.ndarray, heart_rate: float, t_first: fl
     starts = np.arange(t_first, time[-1] - period + 1e-9, period)
     starts = starts[starts >= skip_s]
     table = per_beat(time, icp, np.append(starts, starts[-1] + period))
-    return BeatStats(heart_rate, float(np.mean(table["mean"])), float(np.mean(table["amp"])),
+    return BeatStats(heart_rate, float(np.mean(table["mean"])), float(np.mean(table["p2p"])),
                      len(starts))
 
 
