@@ -13,8 +13,11 @@ which E:
   the best J is then hardly any actuation (see the README).
 * ``mean``: E = mean_i p_i^2 (lambda per sample). The amplitude itself costs energy, so
   the optimum lies below doubling by construction (A* ~ 2 a0 / (1 + k)).
-* ``mean_shift``: E = (p_mean - p_mean_base)^2, the paper's stated aim penalised
+* ``mean_shift``: E = (p_mean - p_mean_rest)^2, the paper's stated aim penalised
   directly: the mean may not rise, the amplitude is free. The scenarios' default.
+  p_mean_rest is the mean at rest just before the scored beats (`rest_mean`; the
+  baseline mean without it): CSF drains through R_out over minutes, so the resting
+  level drifts during learning, and a rise is a rise above where the ICP rests now.
 """
 from __future__ import annotations
 
@@ -26,7 +29,7 @@ ENERGIES = ("sum", "mean", "mean_shift")
 
 
 def amplification(p2p_mmHg: float, baseline_p2p_mmHg: float) -> float:
-    """Peak-to-peak ICP in multiples of the baseline's (the paper's aim: 2)."""
+    """An amplitude in multiples of the baseline's (the paper's aim: 2 for peak-to-peak)."""
     return float(p2p_mmHg) / float(baseline_p2p_mmHg)
 
 
@@ -36,8 +39,8 @@ def mean_rise_pct(mean_mmHg: float, baseline_mean_mmHg: float) -> float:
 
 
 def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 1.0,
-         energy: str = "mean_shift") -> float:
-    """J of one beat (to be maximised)."""
+         energy: str = "mean_shift", rest_mean: float | None = None) -> float:
+    """J of one beat (to be maximised); `rest_mean`: the mean_shift reference (see above)."""
     p = np.asarray(p, float)
     if p.size < 2:
         raise ValueError("a beat needs at least two ICP samples")
@@ -48,7 +51,7 @@ def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 1.0,
     elif energy == "mean":
         e = float(np.dot(dev, dev)) / p.size
     elif energy == "mean_shift":
-        e = (mean - baseline_mean) ** 2
+        e = (mean - (baseline_mean if rest_mean is None else rest_mean)) ** 2
     else:
         raise ValueError(f"energy must be one of {', '.join(ENERGIES)}, got '{energy}'")
     return -(amp - amp_ref) ** 2 - lam * e

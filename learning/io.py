@@ -53,6 +53,7 @@ class IterationRow:
     end_s: float = col("s", NAN)
     p2p_mmHg: float = col("mmHg", NAN)
     mean_mmHg: float = col("mmHg", NAN)
+    rest_mean_mmHg: float = col("mmHg", NAN)  # the rest just before: J's mean term's reference
 
 
 @dataclass
@@ -98,16 +99,25 @@ class Info:
     baseline_end_s: float = col("s", NAN)
     baseline_mean_mmHg: float = col("mmHg", NAN)
     baseline_p2p_mmHg: float = col("mmHg", NAN)
+    baseline_amp_mmHg: float = col("mmHg", NAN)  # AMP: first harmonic
     p2p_ref_mmHg: float = col("mmHg", NAN)
     theta_best_delay_s: float = col("s", NAN)
     theta_best_magnitude_mm: float = col("mm", NAN)
     J_best: float = col("1", NAN)
+    rest_start_s: float = col("s", NAN)  # the rest beats measured before the final run
+    rest_mean_mmHg: float = col("mmHg", NAN)
+    rest_p2p_mmHg: float = col("mmHg", NAN)
+    rest_amp_mmHg: float = col("mmHg", NAN)
     final_start_s: float = col("s", NAN)
     final_end_s: float = col("s", NAN)
     actuated_mean_mmHg: float = col("mmHg", NAN)
     actuated_p2p_mmHg: float = col("mmHg", NAN)
+    actuated_amp_mmHg: float = col("mmHg", NAN)
+    actuated_p2_p1: float = col("1", NAN)
     amplification: float = col("1", NAN)
+    amplification_amp: float = col("1", NAN)
     max_mean_increase_pct: float = col("%", NAN)
+    max_mean_increase_vs_rest_pct: float = col("%", NAN)
 
 
 INFO_NAMES = frozenset(name for name, _ in columns(Info))

@@ -2,16 +2,22 @@
 
 Phases, beat by beat (a beat = the time between two triggers of the tracking layer):
   1. baseline: the pulse magnitude is zero (the motor holds the baseline); after
-     `skip` beats, `baseline_periods` beats give the baseline mean and peak-to-peak ICP;
-  2. learning: for each theta = (delay, magnitude) asked from the learner, the beats
-     are counted only once the disturbance memory has settled (max change < epsilon);
-     the cost J is the average over `periods` counted beats, then told to the learner.
+     `skip` beats, `baseline_periods` beats give the baseline mean, peak-to-peak and AMP;
+  2. learning: for each theta = (delay, magnitude) asked from the learner, the motor
+     first rests at the baseline for the option `rest_periods` beats (not before the
+     first theta: the baseline is its rest), whose mean after the first beat is the
+     iteration's rest mean; then the beats are counted only once the disturbance memory
+     has settled (max change < epsilon); the cost J is the average over `periods`
+     counted beats, its mean term taken against the rest mean, then told to the learner.
      A theta whose memory does not settle within `max_settle_periods` beats is scored on
      the beats that follow anyway and flagged `settled = 0`;
-  3. rest and final: the motor rests at the baseline for `rest_periods` beats, then
-     theta_best is applied, and after it settles `final_periods` beats give the actuated
-     mean and peak-to-peak ICP (the paper's final run from steady state, Fig. 7);
+  3. rest and final: the motor rests at the baseline for `final_rest_periods` beats
+     (the mean over all but the first is the final run's rest mean), then theta_best is
+     applied, and after it settles `final_periods` beats give the actuated mean,
+     peak-to-peak, AMP and P2/P1 (the paper's final run from steady state, Fig. 7);
   4. done: the controller reports `finished`, and the master ends the run.
+The rest mean is the drift-free reference: CSF drains through R_out with a time constant
+of minutes, so the mean at rest before a scored window differs from the initial baseline.
 Results go to the run file as they arise (icpwb.learning.io), progress lines to `say`.
 """
 from __future__ import annotations
@@ -22,10 +28,17 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from icpwb.cosim.results.beats import mean_and_p2p
+from icpwb.cosim.results.waveform import first_harmonic_amplitude, p2_p1_ratio
 from icpwb.cosim.plugins import BeatView, Controller, LearnableController, Learner, ResultSink
 
 from .cost import amplification, cost, mean_rise_pct
 from .io import IterationRow, LearningWriter, NullSink, PeriodRow, PosteriorRow
+
+# the final run's fields that /learning/info keeps up to date beat by beat
+FINAL_INFO = ("actuated_mean_mmHg", "actuated_p2p_mmHg", "actuated_amp_mmHg", "amplification",
+              "amplification_amp", "max_mean_increase_pct", "max_mean_increase_vs_rest_pct",
+              "actuated_p2_p1")
+
 
 @dataclass
 class Iteration(IterationRow):
@@ -33,6 +46,8 @@ class Iteration(IterationRow):
     amps: list = field(default_factory=list)
     means: list = field(default_factory=list)
     periods: list = field(default_factory=list)  # PeriodRow of each beat
+    rest_left: int = 0  # beats still to rest before theta is requested
+    rest_means: list = field(default_factory=list)
 
 
 class LearningController(Controller):
@@ -41,7 +56,7 @@ class LearningController(Controller):
 
     def __init__(self, tracking: LearnableController, options, make_learner: Callable[[], Learner], icp_channel: str,
                  say: Callable[[str], None] = lambda text: None, skip_periods: int = 2,
-                 rest_periods: int = 6, grid: tuple[int, int] = (21, 22)):
+                 final_rest_periods: int = 6, grid: tuple[int, int] = (21, 22)):
         self.tracking, self.spec, self.make_learner, self.say = tracking, options, make_learner, say
         self.measurements = list(tracking.measurements) + [icp_channel]
         self.actuators = list(tracking.actuators)
@@ -50,7 +65,7 @@ class LearningController(Controller):
                                   icp_channel: "mmHg"}
         self.references = dict(getattr(tracking, "references", None) or {})
         self.n_track_log = len(tracking.log_channels)
-        self.skip, self.rest_periods = skip_periods, rest_periods
+        self.skip, self.final_rest_periods = skip_periods, final_rest_periods
         self.grid_x = np.linspace(*options.delay_s, grid[0])
         self.grid_y = np.linspace(*options.magnitude_mm, grid[1])
         self.base_shape = tracking.shape
@@ -70,10 +85,14 @@ class LearningController(Controller):
         self.beats_seen = 0
         self.baseline_means: list[float] = []
         self.baseline_amps: list[float] = []
-        self.base_mean = self.base_amp = float("nan")
+        self.baseline_h1: list[float] = []  # AMP (first harmonic) of each baseline beat
+        self.base_mean = self.base_amp = self.base_h1 = float("nan")
         self.iterations: list[Iteration] = []
         self.final_means: list[float] = []
         self.final_amps: list[float] = []
+        self.final_h1: list[float] = []
+        self.final_ratios: list[float] = []
+        self.rest: list[tuple[float, float, float, float]] = []  # (start_s, mean, p2p, AMP)
         self.final_settle = 0
         self.gp_s = 0.0
         self.finished = False
@@ -96,6 +115,11 @@ class LearningController(Controller):
         log[self.n_track_log + 1] = self._counted_flag
 
     # -- per beat ------------------------------------------------------------------
+    def _amp(self, p: np.ndarray) -> float:
+        """AMP (first harmonic) of one beat's controller-rate ICP samples."""
+        dt = self.tracking.dt
+        return first_harmonic_amplitude(np.arange(p.size) * dt, p, 0.0, p.size * dt)
+
     def _beat_icp(self) -> tuple[np.ndarray, float, float] | None:
         """The ICP samples of the beat that just ended, its mean and peak-to-peak (None
         for a beat too short to judge)."""
@@ -112,26 +136,29 @@ class LearningController(Controller):
             return
         p, mean, amp = beat
         if self.phase == "baseline":
-            self._baseline(period, mean, amp)
+            self._baseline(period, p, mean, amp)
         elif self.phase == "learning":
             self._learning(period, p, mean, amp)
         elif self.phase == "rest":
-            self._rest(period)
+            self._rest(period, p, mean, amp)
         elif self.phase == "final":
-            self._final(period, mean, amp)
+            self._final(period, p, mean, amp)
 
-    def _baseline(self, period: BeatView, mean: float, amp: float) -> None:
+    def _baseline(self, period: BeatView, p: np.ndarray, mean: float, amp: float) -> None:
         if self.beats_seen <= self.skip:
             return
         if not self.baseline_means:
             self.out.info(baseline_start_s=period.start_s)
         self.baseline_means.append(mean)
         self.baseline_amps.append(amp)
+        self.baseline_h1.append(self._amp(p))
         if len(self.baseline_means) >= self.spec.baseline_periods:
             self.base_mean = float(np.mean(self.baseline_means))
             self.base_amp = float(np.mean(self.baseline_amps))
+            self.base_h1 = float(np.mean(self.baseline_h1))
             self.out.info(baseline_end_s=period.end_s, baseline_mean_mmHg=self.base_mean,
-                          baseline_p2p_mmHg=self.base_amp, p2p_ref_mmHg=2.0 * self.base_amp)
+                          baseline_p2p_mmHg=self.base_amp, p2p_ref_mmHg=2.0 * self.base_amp,
+                          baseline_amp_mmHg=self.base_h1)
             self.say(f"baseline: mean {self.base_mean:.3f} mmHg, peak-to-peak {self.base_amp:.3f} mmHg"
                      f" over {len(self.baseline_means)} beats")
             self.phase = "learning"
@@ -140,7 +167,11 @@ class LearningController(Controller):
     def _learning(self, period: BeatView, p: np.ndarray, mean: float, amp: float) -> None:
         it = self.iterations[-1]
         spec = self.spec
-        J = cost(p, 2.0 * self.base_amp, self.base_mean, spec.cost_lambda, spec.energy)
+        if it.rest_left > 0:
+            self._iteration_rest(it, period, mean)
+            return
+        J = cost(p, 2.0 * self.base_amp, self.base_mean, spec.cost_lambda, spec.energy,
+                 rest_mean=it.rest_mean_mmHg)
         conv = period.convergence_mm
         settled_now = np.isfinite(conv) and conv < spec.epsilon_mm
         waited_out = it.settle_periods >= spec.max_settle_periods
@@ -165,16 +196,17 @@ class LearningController(Controller):
                 self.out.period(row)
             self.out.iteration(it)
             t0 = time.perf_counter()
+            # safe BO's mean constraint: against the rest just before, not the drifted start
             self.learner.tell([it.delay_s, it.magnitude_mm], self._counted_context(it), it.J,
                               {"amplification": amplification(it.p2p_mmHg, self.base_amp),
-                               "mean_increase_mmHg": it.mean_mmHg - self.base_mean,
-                               "baseline_mean_mmHg": self.base_mean,
+                               "mean_increase_mmHg": it.mean_mmHg - it.rest_mean_mmHg,
+                               "baseline_mean_mmHg": it.rest_mean_mmHg,
                                "settled": float(it.settled)})
             best = self._best()
             self.out.info(theta_best_delay_s=best.delay_s, theta_best_magnitude_mm=best.magnitude_mm,
                           J_best=best.J)
             if len(self.iterations) < self._learning_target():
-                self._next_theta(period, posterior=True)
+                self._next_theta(period, posterior=True, rest=True)
             else:
                 self._learning_done(period, best)
             self.gp_s += time.perf_counter() - t0
@@ -207,33 +239,64 @@ class LearningController(Controller):
         done = [it for it in self.iterations if np.isfinite(it.J)]
         return max(done, key=lambda it: it.J, default=self.iterations[-1])
 
-    def _next_theta(self, period: BeatView, posterior: bool = False) -> None:
-        """Ask for the next theta; after a fit, store the learner's posterior (if it has one)."""
+    def _next_theta(self, period: BeatView, posterior: bool = False, rest: bool = False) -> None:
+        """Ask for the next theta; after a fit, store the learner's posterior (if it has one).
+        `rest`: park the motor for the option `rest_periods` beats first (after a baseline
+        its mean is the rest mean already)."""
         post = getattr(self.learner, "posterior", None)
         post = post(self.grid_x, self.grid_y) if posterior and post is not None else None
         x = self.learner.ask(self._context(period))
         if post is not None:
             self.out.posterior(PosteriorRow(len(self.iterations), x[0], x[1]), post)
-        self.iterations.append(Iteration(len(self.iterations) + 1, x[0], x[1], period.end_s))
-        self.tracking.request_shape(replace(self.base_shape, delay_s=x[0], magnitude_mm=x[1]))
+        it = Iteration(len(self.iterations) + 1, x[0], x[1], period.end_s,
+                       rest_mean_mmHg=self.base_mean)
+        self.iterations.append(it)
+        if rest and self.spec.rest_periods > 0:
+            it.rest_left = self.spec.rest_periods
+            self.tracking.request_shape(replace(self.base_shape, magnitude_mm=0.0))
+        else:
+            self._request_theta(it)
+
+    def _request_theta(self, it: Iteration) -> None:
+        self.tracking.request_shape(replace(self.base_shape, delay_s=it.delay_s,
+                                            magnitude_mm=it.magnitude_mm))
+
+    def _iteration_rest(self, it: Iteration, period: BeatView, mean: float) -> None:
+        """A rest beat before `it`: the first still finishes the last pulse; the mean of
+        the others is the iteration's rest mean. The last one requests theta."""
+        it.rest_left -= 1
+        if it.rest_left < self.spec.rest_periods - 1:
+            it.rest_means.append(mean)
+        if it.rest_left == 0:
+            if it.rest_means:
+                it.rest_mean_mmHg = float(np.mean(it.rest_means))
+            it.start_s = period.end_s
+            self._request_theta(it)
 
     def _start_final(self, t: float, best: Iteration) -> None:
         """Park the motor at the baseline for a few beats, so that the final run at
         theta_best starts from the resting waveform, as in the paper's Fig. 7."""
         self.phase = "rest"
-        self.rest_left = self.rest_periods
+        self.rest_left = self.final_rest_periods
+        self.rest = []
         self.best = [best.delay_s, best.magnitude_mm]
         self.tracking.request_shape(replace(self.base_shape, magnitude_mm=0.0))
 
-    def _rest(self, period: BeatView) -> None:
+    def _rest(self, period: BeatView, p: np.ndarray, mean: float, amp: float) -> None:
         self.rest_left -= 1
+        if self.rest_left < self.final_rest_periods - 1:  # the first beat ends the last pulse
+            self.rest.append((period.start_s, mean, amp, self._amp(p)))
         if self.rest_left <= 0:
             self.phase = "final"
+            if self.rest:
+                r = np.array(self.rest)
+                self.out.info(rest_start_s=r[0, 0], rest_mean_mmHg=r[:, 1].mean(),
+                              rest_p2p_mmHg=r[:, 2].mean(), rest_amp_mmHg=r[:, 3].mean())
             self.out.info(final_start_s=period.end_s)
             self.tracking.request_shape(replace(self.base_shape, delay_s=self.best[0],
                                                 magnitude_mm=self.best[1]))
 
-    def _final(self, period: BeatView, mean: float, amp: float) -> None:
+    def _final(self, period: BeatView, p: np.ndarray, mean: float, amp: float) -> None:
         conv = period.convergence_mm
         if not (np.isfinite(conv) and conv < self.spec.epsilon_mm) and \
                 self.final_settle < self.spec.max_settle_periods:
@@ -241,15 +304,18 @@ class LearningController(Controller):
             return
         self.final_means.append(mean)
         self.final_amps.append(amp)
+        self.final_h1.append(self._amp(p))
+        self.final_ratios.append(p2_p1_ratio(p))
         icp = self.summary_blocks()["icp"]
-        self.out.info(**{k: icp[k] for k in ("actuated_mean_mmHg", "actuated_p2p_mmHg",
-                                             "amplification", "max_mean_increase_pct")})
+        self.out.info(**{k: icp[k] for k in FINAL_INFO if icp.get(k) is not None})
         if len(self.final_means) >= self.spec.final_periods:
             self.out.info(final_end_s=period.end_s)
             self.phase = "done"
             self.finished = True
-            self.say(f"final run at theta_best: amplification {icp['amplification']:.3f}, "
-                     f"max mean increase {icp['max_mean_increase_pct']:.2f} %")
+            self.say(f"final run at theta_best: amplification {icp['amplification']:.3f} "
+                     f"(AMP {icp['amplification_amp']:.3f}), max mean increase "
+                     f"{icp['max_mean_increase_pct']:.2f} % ({icp['max_mean_increase_vs_rest_pct']:.2f} % "
+                     f"against the rest before it)")
 
     # -- results -------------------------------------------------------------------
     def summary(self) -> dict:
@@ -272,13 +338,26 @@ class LearningController(Controller):
                          # the worst point evaluated while learning (what safe BO bounds)
                          "max_mean_increase_during_learning_pct": float(max(
                              mean_rise_pct(it.mean_mmHg, self.base_mean)
+                             for it in done)),
+                         "max_mean_increase_during_learning_vs_rest_pct": float(max(
+                             mean_rise_pct(it.mean_mmHg, it.rest_mean_mmHg)
                              for it in done))}
-        icp = {"baseline_mean_mmHg": self.base_mean, "baseline_p2p_mmHg": self.base_amp}
+        icp = {"baseline_mean_mmHg": self.base_mean, "baseline_p2p_mmHg": self.base_amp,
+               "baseline_amp_mmHg": self.base_h1}
+        if self.rest:
+            icp["rest_mean_mmHg"] = float(np.mean([r[1] for r in self.rest]))
         if self.final_means:
             means = np.array(self.final_means)
+            rest = icp.get("rest_mean_mmHg", self.base_mean)
+            ratios = np.array(self.final_ratios)
             icp |= {"actuated_mean_mmHg": float(means.mean()),
                     "actuated_p2p_mmHg": float(np.mean(self.final_amps)),
+                    "actuated_amp_mmHg": float(np.mean(self.final_h1)),
                     "amplification": amplification(np.mean(self.final_amps), self.base_amp),
+                    "amplification_amp": amplification(np.mean(self.final_h1), self.base_h1),
                     "max_mean_increase_pct": mean_rise_pct(means.max(), self.base_mean),
+                    "max_mean_increase_vs_rest_pct": mean_rise_pct(means.max(), rest),
+                    "actuated_p2_p1": (float(np.nanmedian(ratios)) if np.isfinite(ratios).any()
+                                       else None),
                     "final_periods": len(self.final_means)}
         return {"learning": learning, "icp": icp}

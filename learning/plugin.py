@@ -50,6 +50,10 @@ class LearningOptions(Strict):
     max_settle_periods: Count = Field(30, ge=1)
     baseline_periods: Count = Field(5, ge=1)
     final_periods: Count = Field(10, ge=1)
+    rest_periods: Count = Field(
+        3, ge=0, description="beats parked at the baseline before each iteration after the "
+        "first: the rest mean that iteration's mean is judged against (the first beat, still "
+        "finishing the last pulse, is not measured; 0: the initial baseline throughout)")
     energy: Literal["sum", "mean", "mean_shift"] = Field(
         "mean_shift", description="E of the cost: sum or mean of p_i^2, or the mean's shift squared")
 
@@ -109,10 +113,17 @@ class EpisodicLearnerPlugin(LearnerPlugin):
         return [f"ICP baseline: mean {icp['baseline_mean_mmHg']:.3f} mmHg, peak-to-peak "
                 f"{icp['baseline_p2p_mmHg']:.3f} mmHg; actuated: mean "
                 f"{icp['actuated_mean_mmHg']:.3f} mmHg, peak-to-peak {icp['actuated_p2p_mmHg']:.3f} mmHg",
-                f"amplification {icp['amplification']:.3f}, max mean increase "
-                f"{icp['max_mean_increase_pct']:.2f} %, after {learning.get('iterations')} "
+                f"amplification {icp['amplification']:.3f} (AMP {_or_nan(icp.get('amplification_amp')):.3f}), "
+                f"max mean increase {icp['max_mean_increase_pct']:.2f} % "
+                f"({_or_nan(icp.get('max_mean_increase_vs_rest_pct')):.2f} % against the rest before it), "
+                f"after {learning.get('iterations')} "
                 f"iterations; best delay {tb.get('delay_s', nan):.3f} s, magnitude "
                 f"{tb.get('magnitude_mm', nan):.3f} mm"]
+
+
+def _or_nan(value: float | None) -> float:
+    """A summary number, nan where it is missing or null."""
+    return float("nan") if value is None else float(value)
 
 
 class GPUCBPlugin(EpisodicLearnerPlugin):

@@ -196,32 +196,51 @@ def bo_iterations_figure(f: h5py.File, out: Path, first: int = 6) -> list[Path]:
     return save_figure(fig, out, "fig5_bo_iterations")
 
 
+def _rest_part(info) -> tuple[str, float, float, float, float, float]:
+    """(label, start, end, mean, peak-to-peak, AMP) of what the final run is compared
+    with: the rest beats just before it; a file without them: the initial baseline,
+    over its own span."""
+    if not math.isnan(info.rest_start_s):
+        return ("rest before", info.rest_start_s, info.final_start_s, info.rest_mean_mmHg,
+                info.rest_p2p_mmHg, info.rest_amp_mmHg)
+    return (f"initial baseline ({_fmt(info.baseline_start_s, '.0f')}-"
+            f"{_fmt(info.baseline_end_s, '.0f')} s)", info.baseline_start_s, info.baseline_end_s,
+            info.baseline_mean_mmHg, info.baseline_p2p_mmHg, info.baseline_amp_mmHg)
+
+
 def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> list[Path]:
     """Fig. 6 (`fig6_final_modulation`): ICP and motor position from `before` seconds ahead of the final phase to
-    its end, the motor at rest and then driven by the best reference, with the baseline
-    and actuated mean (dashed) and peak-to-peak annotated."""
+    its end: the end of learning, the motor at rest (shaded grey: the rest beats measured)
+    and then driven by the best reference, with the rest and actuated mean (dashed),
+    peak-to-peak and AMP annotated, each over the beats it was measured on."""
     info = read_info(f)
     start, end = info.final_start_s, info.final_end_s
     if math.isnan(start) or math.isnan(end):
         return []
     t0 = max(start - before, 0.0)
     fig, ax_icp, _ = _signal_figure(f, t0, end, figsize=(10, 5))
-    b0, b1 = info.baseline_start_s, info.baseline_end_s
-    if not math.isnan(b0) and b1 > t0:
-        ax_icp.axvspan(max(b0, t0), min(b1, end), color="0.5", alpha=0.12, lw=0)
+    label, r0, r1, r_mean, r_p2p, r_amp = _rest_part(info)
+    shown = not math.isnan(r0) and r0 >= t0 and r1 <= end
     ax_icp.axvspan(start, end, color="C3", alpha=0.07, lw=0)
-    parts = [("baseline", t0, start, info.baseline_mean_mmHg, info.baseline_p2p_mmHg, "0.3"),
-             ("actuated", start, end, info.actuated_mean_mmHg, info.actuated_p2p_mmHg, "C3")]
-    for label, s, e, mean, amp, color in parts:
-        if not math.isnan(mean):
+    if shown:
+        ax_icp.axvspan(r0, r1, color="0.5", alpha=0.12, lw=0)
+    # a baseline measured outside the window is quoted beside it, not drawn over other beats
+    parts = [(label, r0, r1, r_mean, r_p2p, r_amp, "0.3", shown),
+             ("actuated", start, end, info.actuated_mean_mmHg, info.actuated_p2p_mmHg,
+              info.actuated_amp_mmHg, "C3", True)]
+    for text, s, e, mean, p2p, amp, color, inside in parts:
+        if inside and not math.isnan(mean):
             ax_icp.hlines(mean, s, e, colors=color, linestyles="--", lw=1.1)
-        ax_icp.text(0.5 * (s + e), 0.97, f"{label}\nmean {_fmt(mean, '.2f')} mmHg\n"
-                    f"peak-to-peak {_fmt(amp, '.2f')} mmHg", transform=ax_icp.get_xaxis_transform(),
-                    ha="center", va="top", fontsize=8, color=color,
+        x = 0.5 * (s + e) if inside else t0
+        ax_icp.text(x, 0.97, f"{text}\nmean {_fmt(mean, '.2f')} mmHg\n"
+                    f"peak-to-peak {_fmt(p2p, '.2f')} mmHg\nAMP {_fmt(amp, '.2f')} mmHg",
+                    transform=ax_icp.get_xaxis_transform(),
+                    ha="center" if inside else "left", va="top", fontsize=8, color=color,
                     bbox={"boxstyle": "round", "fc": "white", "ec": color, "alpha": 0.85})
     ax_icp.set_title(f"best reference: delay {_fmt(info.theta_best_delay_s, '.3f')} s, "
                      f"magnitude {_fmt(info.theta_best_magnitude_mm, '.3f')} mm; "
-                     f"amplification {_fmt(info.amplification, '.2f')}", fontsize=9)
+                     f"amplification {_fmt(info.amplification, '.2f')} (peak-to-peak), "
+                     f"{_fmt(info.amplification_amp, '.2f')} (AMP)", fontsize=9)
     ax_icp.margins(y=0.35)
     return save_figure(fig, out, "fig6_final_modulation")
 
@@ -241,6 +260,12 @@ def table3(f: h5py.File, out: Path) -> list[Path]:
         ("max. absolute mean ICP increase", "mmHg",
          a.max_mean_increase_pct / 100.0 * a.baseline_mean_mmHg, ".2f"),
         ("max. relative mean ICP increase", "%", a.max_mean_increase_pct, ".1f"),
+        ("baseline AMP (first harmonic)", "mmHg", a.baseline_amp_mmHg, ".3f"),
+        ("actuated AMP", "mmHg", a.actuated_amp_mmHg, ".3f"),
+        ("amplification factor (AMP)", "-", a.amplification_amp, ".2f"),
+        ("actuated P2/P1", "-", a.actuated_p2_p1, ".2f"),
+        ("rest mean ICP before the final run", "mmHg", a.rest_mean_mmHg, ".2f"),
+        ("max. relative mean ICP increase against that rest", "%", a.max_mean_increase_vs_rest_pct, ".1f"),
         ("optimal reference delay", "s", a.theta_best_delay_s, ".3f"),
         ("optimal reference magnitude", "mm", a.theta_best_magnitude_mm, ".3f"),
         ("iterations", "-", len(it.iteration) if it is not None else 0, "d"),

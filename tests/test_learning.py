@@ -17,7 +17,7 @@ from icpwb.learning.cost import cost
 from icpwb.learning.io import IterationRow, PeriodRow, read_info, read_posterior, read_table
 from icpwb.learning.plugin import GPUCBPlugin, LearningOptions
 from icpwb.learning.report import switch_dips
-from wbtest_learning import FakeTracking, H5Sink, drive
+from wbtest_learning import FakeTracking, H5Sink, drive, icp
 
 SCENARIOS = SCENARIO_DIR
 
@@ -38,6 +38,10 @@ def test_cost_on_hand_computed_beats():
     assert cost(doubled, 2.0, 15.0, 1.0, "mean") == pytest.approx(-1.0)  # energy: below 2x
     with pytest.raises(ValueError, match="one of sum, mean, mean_shift"):
         cost(p, 2.0, 15.0, 1.0, "max")
+    # Against a rest mean of 15.2 the shift is 0.175^2; the energies of the paper's E keep
+    # the baseline mean.
+    assert cost(p, 2.0, 15.0, 1.0, rest_mean=15.2) == pytest.approx(-1.0 - 0.175 ** 2)
+    assert cost(p, 2.0, 15.0, 1.0, "sum", rest_mean=15.2) == cost(p, 2.0, 15.0, 1.0, "sum")
 
 
 def test_ucb_picks_the_analytic_argmax_of_a_known_posterior():
@@ -129,6 +133,52 @@ def test_algorithm_1_writes_each_iteration_as_it_finishes(tmp_path):
     assert np.array_equal(snap.after_iteration, [3, 4, 5])  # fitted from the 3rd point on
     assert post.mean.shape == (3, len(grid_m), len(grid_d))
     assert np.array_equal(snap.next_delay_s, it.delay_s[3:])  # the point asked next is run
+    f.close()
+
+
+DRIFT = 0.002  # mmHg/s: the resting level falls as CSF drains
+
+
+def drifting(t: float, shape) -> float:
+    """`icp` on a resting level falling at DRIFT, the pulse adding 0.1 mmHg per mm to the mean."""
+    return icp(t, shape) - DRIFT * t + 0.1 * shape.magnitude_mm
+
+
+def _drift_at(end_s: np.ndarray | float, beats: int) -> np.ndarray | float:
+    """Mean of 15 - DRIFT * t over the `beats` one-second beats that end at end_s: a
+    beat's samples run from its start to 0.01 s before its end."""
+    return 15.0 - DRIFT * (np.asarray(end_s) - beats / 2.0 - 0.005)
+
+
+def test_the_rest_mean_removes_the_drift_from_the_mean_term(tmp_path):
+    """On a drifting plant each iteration's rest mean is the drift line over its two
+    measured rest beats, J's mean term is taken against it, and the final run's rise is
+    0.1 mmHg per mm against the rest before it (the initial baseline would add the drift)."""
+    f = h5py.File(tmp_path / "run.h5", "w")
+    ctrl, tracking = _attached()
+    ctrl.open_results(H5Sink(f))
+    drive(ctrl, tracking, signal=drifting)
+    assert ctrl.finished
+    it, per, info = read_table(f, IterationRow), read_table(f, PeriodRow), read_info(f)
+    assert it.rest_mean_mmHg[0] == info.baseline_mean_mmHg  # the baseline is the first rest
+    # the measured rest beats: the two before the theta was requested (start_s)
+    np.testing.assert_allclose(it.rest_mean_mmHg[1:], _drift_at(it.start_s[1:], 2), atol=1e-4)
+    rest = it.rest_mean_mmHg[(per.iteration - 1).astype(int)]
+    np.testing.assert_allclose(per.J, -(per.p2p_mmHg - info.p2p_ref_mmHg) ** 2
+                               - (per.mean_mmHg - rest) ** 2, rtol=1e-12)
+    assert info.rest_mean_mmHg == pytest.approx(_drift_at(info.final_start_s, 5), abs=1e-4)
+    assert info.final_start_s - info.rest_start_s == pytest.approx(5.0)  # 6 beats, the first not measured
+    ib = ctrl.summary_blocks()["icp"]
+    m = ctrl._best().magnitude_mm
+    # the first of the 3 scored final beats has the highest mean (the drift lowers the later)
+    last = 15.0 - DRIFT * (info.final_end_s - 2.505) + 0.1 * m
+    assert ib["max_mean_increase_vs_rest_pct"] == pytest.approx(
+        100 * (last - info.rest_mean_mmHg) / info.rest_mean_mmHg, abs=1e-3)
+    assert ib["max_mean_increase_pct"] < ib["max_mean_increase_vs_rest_pct"] - 100 * DRIFT * 30 / 15
+    # a sine: AMP and peak-to-peak amplify alike, and it has no P2
+    assert ib["amplification_amp"] == pytest.approx(ib["amplification"], rel=1e-2)
+    assert ib["baseline_amp_mmHg"] == pytest.approx(0.5, rel=1e-2) and ib["actuated_p2_p1"] is None
+    assert info.amplification_amp == ib["amplification_amp"]
     f.close()
 
 

@@ -112,12 +112,12 @@ def icp(t: float, shape: PulseShape) -> float:
     return 15.0 + 0.5 * (1.0 + gain) * np.sin(2 * np.pi * t)
 
 
-def drive(ctrl, tracking: FakeTracking, seconds: float = 200.0) -> None:
-    """Step `ctrl` as the master would, until it finishes."""
+def drive(ctrl, tracking: FakeTracking, seconds: float = 200.0, signal=icp) -> None:
+    """Step `ctrl` as the master would, until it finishes; `signal(t, shape)`: the ICP."""
     y, u, log = np.zeros(len(ctrl.measurements)), np.zeros(1), np.zeros(len(ctrl.log_channels))
     for k in range(int(round(seconds / tracking.dt))):
         t = k * tracking.dt
-        y[-1] = icp(t, tracking.shape)
+        y[-1] = signal(t, tracking.shape)
         ctrl.step(t, y, u, log)
         if ctrl.finished:
             return
