@@ -113,17 +113,19 @@ class EpisodicLearnerPlugin(LearnerPlugin):
         return [f"ICP baseline: mean {icp['baseline_mean_mmHg']:.3f} mmHg, peak-to-peak "
                 f"{icp['baseline_p2p_mmHg']:.3f} mmHg; actuated: mean "
                 f"{icp['actuated_mean_mmHg']:.3f} mmHg, peak-to-peak {icp['actuated_p2p_mmHg']:.3f} mmHg",
-                f"amplification {icp['amplification']:.3f} (AMP {_or_nan(icp.get('amplification_amp')):.3f}), "
-                f"max mean increase {icp['max_mean_increase_pct']:.2f} % "
-                f"({_or_nan(icp.get('max_mean_increase_vs_rest_pct')):.2f} % against the rest before it), "
+                f"amplification {icp['amplification']:.3f}"
+                f"{_part(icp, 'amplification_amp', ' (AMP {:.3f})')}, "
+                f"max mean increase {icp['max_mean_increase_pct']:.2f} %"
+                f"{_part(icp, 'max_mean_increase_vs_rest_pct', ' ({:.2f} % against the rest before it)')}, "
                 f"after {learning.get('iterations')} "
                 f"iterations; best delay {tb.get('delay_s', nan):.3f} s, magnitude "
                 f"{tb.get('magnitude_mm', nan):.3f} mm"]
 
 
-def _or_nan(value: float | None) -> float:
-    """A summary number, nan where it is missing or null."""
-    return float("nan") if value is None else float(value)
+def _part(block: Mapping[str, Any], key: str, text: str) -> str:
+    """`text` formatted with block[key]; empty where the key is missing or null."""
+    value = block.get(key)
+    return "" if value is None else text.format(value)
 
 
 class GPUCBPlugin(EpisodicLearnerPlugin):

@@ -209,14 +209,20 @@ def _rest_part(info) -> tuple[str, float, float, float, float, float]:
 
 
 def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> list[Path]:
-    """Fig. 6 (`fig6_final_modulation`): ICP and motor position from `before` seconds ahead of the final phase to
-    its end: the end of learning, the motor at rest (shaded grey: the rest beats measured)
-    and then driven by the best reference, with the rest and actuated mean (dashed),
+    """Fig. 6 (`fig6_final_modulation`): see `draw_final_modulation`; [] before a final run."""
+    fig = draw_final_modulation(f, before)
+    return [] if fig is None else save_figure(fig, out, "fig6_final_modulation")
+
+
+def draw_final_modulation(f: h5py.File, before: float = 5.0) -> Any | None:
+    """ICP and motor position from `before` seconds ahead of the final phase to its end:
+    the end of learning, the motor at rest (shaded grey: the rest beats measured) and
+    then driven by the best reference, with the rest and actuated mean (dashed),
     peak-to-peak and AMP annotated, each over the beats it was measured on."""
     info = read_info(f)
     start, end = info.final_start_s, info.final_end_s
     if math.isnan(start) or math.isnan(end):
-        return []
+        return None
     t0 = max(start - before, 0.0)
     fig, ax_icp, _ = _signal_figure(f, t0, end, figsize=(10, 5))
     label, r0, r1, r_mean, r_p2p, r_amp = _rest_part(info)
@@ -242,7 +248,7 @@ def final_modulation_figure(f: h5py.File, out: Path, before: float = 5.0) -> lis
                      f"amplification {_fmt(info.amplification, '.2f')} (peak-to-peak), "
                      f"{_fmt(info.amplification_amp, '.2f')} (AMP)", fontsize=9)
     ax_icp.margins(y=0.35)
-    return save_figure(fig, out, "fig6_final_modulation")
+    return fig
 
 
 def table3(f: h5py.File, out: Path) -> list[Path]:

@@ -161,6 +161,10 @@ def test_learner_plugins_write_their_summary_lines():
              "0.081 s, magnitude 0.900 mm"]
     assert GPUCBPlugin().summary_lines(summary) == final
     assert ContextualUCBPlugin().summary_lines(summary) == final  # no schedule: the same
+    summary["icp"] |= {"amplification_amp": 1.5, "max_mean_increase_vs_rest_pct": 1.25}
+    assert GPUCBPlugin().summary_lines(summary)[1] == (
+        "amplification 2.050 (AMP 1.500), max mean increase 1.00 % (1.25 % against the rest "
+        "before it), after 4 iterations; best delay 0.081 s, magnitude 0.900 mm")
     assert GPUCBPlugin().summary_lines({"learning": {}, "icp": {"beats": 3}}) == []  # not done
     stage = {"label": "rest", "heart_rate_bpm": [59.5, 60.5], "trained": True,
              "amplification": 1.9876, "max_mean_increase_pct": 0.5}

@@ -110,7 +110,8 @@ def _write_run(path: Path, learning: bool = True) -> dict:
     n_per = int(ITER_LEN / PERIOD)
     J = _score(*theta.T)
     iterations = [IterationRow(k + 1, *theta[k], starts[k], J[k], 1, n_per - 1, 1, ends[k],
-                               BASE_AMP * gain[k], BASE_MEAN * (1 + 0.1 * (gain[k] - 1)))
+                               BASE_AMP * gain[k], BASE_MEAN * (1 + 0.1 * (gain[k] - 1)),
+                               BASE_MEAN - 0.01 * k)
                   for k in range(N_ITER)]
     periods = [PeriodRow(LEARN_START + PERIOD * q, LEARN_START + PERIOD * (q + 1), q // n_per + 1,
                          int(q % n_per > 0), 0.05 * np.exp(-(q % n_per)),
@@ -166,7 +167,7 @@ def test_learning_figures_write_every_figure_and_table_iii(tmp_path):
     assert f"| max. absolute mean ICP increase [mmHg] | {increase:.2f} |" in table
     with (out / "learning_table.csv").open(newline="") as stream:
         rows = {q: (unit, value) for q, unit, value in csv.reader(stream)}
-    assert rows.pop("quantity") == ("unit", "value") and len(rows) == 12
+    assert rows.pop("quantity") == ("unit", "value") and len(rows) == 18
     assert float(rows["amplification factor"][1]) == pytest.approx(attrs["amplification"])
     assert rows["iterations"] == ("-", str(N_ITER))
     assert rows["iterations that hit the settling cap"] == ("-", "0")  # all settled
@@ -243,3 +244,36 @@ def test_signal_figures_find_their_channels_through_the_roles(tmp_path):
         fig, ax_icp, ax_pos = _signal_figure(f, 10.0, 20.0, figsize=(4, 3))
         assert len(ax_icp.lines) == 0 and len(ax_pos.lines) == 1
         plt.close(fig)
+
+
+def _texts(fig) -> list[str]:
+    return [t.get_text() for t in fig.axes[0].texts]
+
+
+def test_final_modulation_quotes_the_rest_it_shows(tmp_path):
+    """The grey box is the rest measured just before the final run, over its own beats
+    (59-64 s), never the initial baseline (2-8 s) over a window holding learning pulses;
+    a file without a measured rest names the initial baseline's span and draws no line."""
+    from icpwb.learning.report import draw_final_modulation
+    _write_run(tmp_path / "run.h5")
+    with h5py.File(tmp_path / "run.h5", "r") as f:
+        fig = draw_final_modulation(f, before=8.0)  # from 56 s: the last iteration's end
+    texts = _texts(fig)
+    assert not any("rest" in t for t in texts)
+    assert any(t.startswith("initial baseline (2-8 s)\nmean 10.00 mmHg") for t in texts)
+    assert len(fig.axes[0].collections) == 1  # the actuated mean's line; none for the baseline
+    pyplot().close(fig)
+    with h5py.File(tmp_path / "run.h5", "r+") as f:
+        for name, value in (("rest_start_s", 59.0), ("rest_mean_mmHg", 9.96),
+                            ("rest_p2p_mmHg", 4.02), ("rest_amp_mmHg", 1.99)):
+            f["learning/info"][name][0] = value
+        fig = draw_final_modulation(f, before=8.0)
+    texts = _texts(fig)
+    assert "rest before\nmean 9.96 mmHg\npeak-to-peak 4.02 mmHg\nAMP 1.99 mmHg" in texts
+    spans = [(p.get_x(), p.get_x() + p.get_width()) if hasattr(p, "get_width")
+             else tuple(np.asarray(p.get_xy())[:, 0][[0, 2]]) for p in fig.axes[0].patches]
+    assert any(np.allclose(s, (59.0, FINAL[0])) for s in spans)
+    lines = [seg for c in fig.axes[0].collections for seg in c.get_segments()]
+    rest_line = [seg for seg in lines if np.isclose(seg[0][1], 9.96)]
+    assert rest_line and np.allclose([rest_line[0][0][0], rest_line[0][1][0]], [59.0, FINAL[0]])
+    pyplot().close(fig)

@@ -140,9 +140,10 @@ def test_a_short_safe_run_in_cosimulation(fmu_dir, tmp_path, monkeypatch):
     summary = run_scenario(parse_scenario(raw, "safe_short", loaded.base_dir), tmp_path)
     assert summary["status"] == "complete" and summary["learning"]["iterations"] == 5
     with open_run(summary["run_file"]) as f:
-        it, base = read_table(f, IterationRow), read_info(f).baseline_mean_mmHg
+        it = read_table(f, IterationRow)
     assert (it.delay_s[0], it.magnitude_mm[0]) == (0.1, 0.2)
-    rises = 100.0 * (it.mean_mmHg - base) / base
+    # each point against the rest just before it, as the learner was told
+    rises = 100.0 * (it.mean_mmHg - it.rest_mean_mmHg) / it.rest_mean_mmHg
     assert rises.max() <= 1.0 and it.magnitude_mm.max() > 0.3  # it moved off the seed
     state = json.loads((tmp_path / "safe_short" / "summary.json").read_text())["controller"]["learner"]
     assert state["told"] == 5 and state["mean_rise_pct"]["max_observed"] == pytest.approx(rises.max())
