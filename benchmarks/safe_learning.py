@@ -31,9 +31,12 @@ def figures(run_dir: Path, limit_pct: float = 1.0) -> dict:
     summary = json.loads((run_dir / "summary.json").read_text())
     with h5py.File(run_dir / "run.h5", "r") as f:
         it, per, info = read_table(f, IterationRow), read_table(f, PeriodRow), read_info(f)
-    base, a0 = info.baseline_mean_mmHg, info.baseline_p2p_mmHg
-    rise = 100.0 * (it.mean_mmHg - base) / base
-    beat_rise = 100.0 * (per.mean_mmHg - base) / base
+    a0 = info.baseline_p2p_mmHg
+    # against the rest just before each point (what the safe learner is told), not the drifted start
+    rest = it.rest_mean_mmHg
+    rise = 100.0 * (it.mean_mmHg - rest) / rest
+    beat_rest = rest[per.iteration.astype(int) - 1]
+    beat_rise = 100.0 * (per.mean_mmHg - beat_rest) / beat_rest
     amp = it.p2p_mmHg / a0
     within = np.flatnonzero(np.abs(amp - 2.0) <= 0.1)
     icp, learning = summary["icp"], summary["learning"]
@@ -47,6 +50,7 @@ def figures(run_dir: Path, limit_pct: float = 1.0) -> dict:
             "theta_best": learning.get("theta_best"),
             "final_amplification": icp.get("amplification"),
             "final_max_mean_increase_pct": icp.get("max_mean_increase_pct"),
+            "final_max_mean_increase_vs_rest_pct": icp.get("max_mean_increase_vs_rest_pct"),
             "sim_s": summary["sim_time_s"], "wall_s": summary["wall_time_s"]}
 
 

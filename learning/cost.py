@@ -17,7 +17,7 @@ which E:
   directly: the mean may not rise, the amplitude is free. The scenarios' default.
   p_mean_rest is the mean at rest just before the scored beats (`rest_mean`; the
   baseline mean without it): CSF drains through R_out over minutes, so the resting
-  level drifts during learning, and a rise is a rise above where the ICP rests now.
+  level drifts during learning, and a rise is a rise above the current resting level.
 """
 from __future__ import annotations
 
