@@ -294,8 +294,9 @@ def test_a_throwaway_package_adds_a_controller_and_a_learner(fmu_dir, tmp_path, 
     assert g["controller"]["learner"] == {"told": 2}  # the learner's own state, logged
     # the learner's lines come from its plug-in's hook (the episodic loop's, reused)
     tb, icp = g["learning"]["theta_best"], g["icp"]
-    assert (f"  amplification {icp['amplification']:.3f}, max mean increase "
-            f"{icp['max_mean_increase_pct']:.2f} %, after 2 iterations; best delay "
+    assert (f"  amplification {icp['amplification']:.3f} (AMP {icp['amplification_amp']:.3f}), "
+            f"max mean increase {icp['max_mean_increase_pct']:.2f} % "
+            f"({icp['max_mean_increase_vs_rest_pct']:.2f} % against the rest before it), after 2 iterations; best delay "
             f"{tb['delay_s']:.3f} s, magnitude {tb['magnitude_mm']:.3f} mm") in printed
     bad = hold | {"name": "bad", "controller": {"type": "hold", "options": {"gain": 1}}}
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
