@@ -248,8 +248,9 @@ class LearningController(Controller):
         x = self.learner.ask(self._context(period))
         if post is not None:
             self.out.posterior(PosteriorRow(len(self.iterations), x[0], x[1]), post)
-        it = Iteration(len(self.iterations) + 1, x[0], x[1], period.end_s,
-                       rest_mean_mmHg=self.base_mean)
+        # the latest rest measured, until this iteration's own rest beats replace it
+        last_rest = self.iterations[-1].rest_mean_mmHg if rest and self.iterations else self.base_mean
+        it = Iteration(len(self.iterations) + 1, x[0], x[1], period.end_s, rest_mean_mmHg=last_rest)
         self.iterations.append(it)
         if rest and self.spec.rest_periods > 0:
             it.rest_left = self.spec.rest_periods

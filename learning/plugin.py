@@ -53,7 +53,8 @@ class LearningOptions(Strict):
     rest_periods: Count = Field(
         3, ge=0, description="beats parked at the baseline before each iteration after the "
         "first: the rest mean that iteration's mean is judged against (the first beat, still "
-        "finishing the last pulse, is not measured; 0: the initial baseline throughout)")
+        "finishing the last pulse, is not measured; with 0 or 1 none is, and the initial "
+        "baseline stays the reference)")
     energy: Literal["sum", "mean", "mean_shift"] = Field(
         "mean_shift", description="E of the cost: sum or mean of p_i^2, or the mean's shift squared")
 
