@@ -13,7 +13,7 @@ which E:
   the best J is then hardly any actuation (see the README).
 * ``mean``: E = mean_i p_i^2 (lambda per sample). The amplitude itself costs energy, so
   the optimum lies below doubling by construction (A* ~ 2 a0 / (1 + k)).
-* ``mean_shift``: E = (p_mean - p_mean_base)^2 in mmHg^2, the paper's stated aim
+* ``mean_shift``: E = (p_mean - p_mean_rest)^2 in mmHg^2, the paper's stated aim
   penalised directly. Too weak by its units: one unit of amplification moves the
   peak-to-peak by a0 ~ 1 mmHg but the mean by only ~0.1 mmHg (0.7 % of 15 mmHg), so
   at lambda = 1 the mean term is ~1 % of the amplitude term and shifts the optimum by
@@ -23,6 +23,11 @@ which E:
   with A the amplification and r the rise [%]: lambda is dimensionless and the same at
   every rate and phantom. The learning plug-in's default (docs/figures.md: the trade-off
   curve, lambda 0.1).
+
+p_mean_rest, the reference of both mean readings, is the mean at rest just before the
+scored beats (`rest_mean`; the baseline mean without it): CSF drains through R_out over
+minutes, so the resting level drifts during learning, and a rise is a rise above the
+current resting level. ``sum`` and ``mean`` measure against the initial baseline.
 
 Waveform targets (`Target`, the scenario's `learning.targets`) generalise the amplitude
 term to a weighted set of squared errors, each in its metric's own unit:
@@ -41,7 +46,7 @@ import numpy as np
 
 from dataclasses import dataclass
 
-from icpwb.cosim.results.beats import mean_and_amplitude
+from icpwb.cosim.results.beats import mean_and_p2p
 from icpwb.cosim.results.waveform import first_harmonic_amplitude, p2_p1_ratio
 
 ENERGIES = ("sum", "mean", "mean_shift", "mean_rise")
@@ -81,7 +86,7 @@ def beat_amp(p: np.ndarray, dt: float) -> float:
 def beat_metrics(p: np.ndarray, dt: float) -> dict[str, float]:
     """The waveform metrics of one beat (samples from its trigger): p2p, amp, p2_p1, mean."""
     p = np.asarray(p, float)
-    mean, p2p = mean_and_amplitude(p)
+    mean, p2p = mean_and_p2p(p)
     return {"mean": mean, "p2p": p2p, "amp": beat_amp(p, dt), "p2_p1": p2_p1_ratio(p)}
 
 
@@ -102,24 +107,26 @@ def waveform_term(targets, measured: dict[str, float], baseline: dict[str, float
 
 
 def energy_term(p: np.ndarray, mean: float, baseline_mean: float, energy: str,
-                amp_ref: float) -> float:
+                amp_ref: float, rest_mean: float | None = None) -> float:
     """E of the cost (see the module docstring); amp_ref: the amplitude term's target
-    peak-to-peak, which weighs the ``mean_rise`` reading."""
+    peak-to-peak, which weighs the ``mean_rise`` reading; rest_mean: the mean readings'
+    reference (None: the baseline mean)."""
     dev = p - baseline_mean
+    ref = baseline_mean if rest_mean is None else rest_mean
     if energy == "sum":
         return float(np.dot(dev, dev))
     if energy == "mean":
         return float(np.dot(dev, dev)) / p.size
     if energy == "mean_shift":
-        return (mean - baseline_mean) ** 2
+        return (mean - ref) ** 2
     if energy == "mean_rise":
-        return mean_rise_energy(mean, baseline_mean, amp_ref)
+        return mean_rise_energy(mean, ref, amp_ref)
     raise ValueError(f"energy must be one of {', '.join(ENERGIES)}, got '{energy}'")
 
 
-def amplification(amp_mmHg: float, baseline_amp_mmHg: float) -> float:
-    """Peak-to-peak ICP in multiples of the baseline's (the paper's aim: 2)."""
-    return float(amp_mmHg) / float(baseline_amp_mmHg)
+def amplification(p2p_mmHg: float, baseline_p2p_mmHg: float) -> float:
+    """An amplitude in multiples of the baseline's (the paper's aim: 2 for peak-to-peak)."""
+    return float(p2p_mmHg) / float(baseline_p2p_mmHg)
 
 
 def mean_rise_pct(mean_mmHg: float, baseline_mean_mmHg: float) -> float:
@@ -135,22 +142,25 @@ def mean_rise_energy(mean_mmHg: float, baseline_mean_mmHg: float, amp_ref_mmHg: 
 
 
 def cost(p: np.ndarray, amp_ref: float, baseline_mean: float, lam: float = 0.1,
-         energy: str = "mean_rise") -> float:
-    """J of one beat (to be maximised), the paper's amplitude term."""
+         energy: str = "mean_rise", rest_mean: float | None = None) -> float:
+    """J of one beat (to be maximised), the paper's amplitude term; `rest_mean`: the mean
+    readings' reference (see above)."""
     p = np.asarray(p, float)
     if p.size < 2:
         raise ValueError("a beat needs at least two ICP samples")
-    mean, amp = mean_and_amplitude(p)
-    return -(amp - amp_ref) ** 2 - lam * energy_term(p, mean, baseline_mean, energy, amp_ref)
+    mean, amp = mean_and_p2p(p)
+    return -(amp - amp_ref) ** 2 - lam * energy_term(p, mean, baseline_mean, energy, amp_ref, rest_mean)
 
 
 def target_cost(p: np.ndarray, dt: float, targets, baseline: dict[str, float], lam: float = 0.1,
                 energy: str = "mean_rise", measured: dict[str, float] | None = None) -> float:
-    """J of one beat with waveform targets; baseline holds the baseline's mean, p2p and amp.
+    """J of one beat with waveform targets; baseline holds the baseline's mean, p2p and amp
+    (and `rest_mean`, the mean readings' reference, when measured).
     `measured`: the beat's `beat_metrics`, when the caller has them already."""
     p = np.asarray(p, float)
     if p.size < 2:
         raise ValueError("a beat needs at least two ICP samples")
     m = beat_metrics(p, dt) if measured is None else measured
     return -waveform_term(targets, m, baseline) - lam * energy_term(p, m["mean"], baseline["mean"], energy,
-                                                    2.0 * baseline.get("p2p", np.nan))
+                                                    2.0 * baseline.get("p2p", np.nan),
+                                                    baseline.get("rest_mean"))

@@ -67,6 +67,11 @@ class LearningOptions(Strict):
     max_settle_periods: Count = Field(30, ge=1)
     baseline_periods: Count = Field(5, ge=1)
     final_periods: Count = Field(10, ge=1)
+    rest_periods: Count = Field(
+        3, ge=0, description="beats parked at the baseline before each iteration after the "
+        "first: the rest mean that iteration's mean is judged against (the first beat, still "
+        "finishing the last pulse, is not measured; with 0 or 1 none is, and the initial "
+        "baseline stays the reference)")
     energy: Literal["sum", "mean", "mean_shift", "mean_rise"] = Field(
         "mean_rise", description="E of the cost: sum or mean of p_i^2, the mean's shift squared, "
         "or its rise in % weighed by the baseline amplitude")
@@ -181,10 +186,13 @@ class EpisodicLearnerPlugin(LearnerPlugin):
             return []
         tb = learning.get("theta_best", {})
         return [f"ICP baseline: mean {icp['baseline_mean_mmHg']:.3f} mmHg, peak-to-peak "
-                f"{icp['baseline_amp_mmHg']:.3f} mmHg; actuated: mean "
-                f"{icp['actuated_mean_mmHg']:.3f} mmHg, peak-to-peak {icp['actuated_amp_mmHg']:.3f} mmHg",
-                f"amplification {icp['amplification']:.3f}, max mean increase "
-                f"{icp['max_mean_increase_pct']:.2f} %, after {learning.get('iterations')} "
+                f"{icp['baseline_p2p_mmHg']:.3f} mmHg; actuated: mean "
+                f"{icp['actuated_mean_mmHg']:.3f} mmHg, peak-to-peak {icp['actuated_p2p_mmHg']:.3f} mmHg",
+                f"amplification {icp['amplification']:.3f}"
+                f"{_part(icp, 'amplification_amp', ' (AMP {:.3f})')}, "
+                f"max mean increase {icp['max_mean_increase_pct']:.2f} %"
+                f"{_part(icp, 'max_mean_increase_vs_rest_pct', ' ({:.2f} % against the rest before it)')}, "
+                f"after {learning.get('iterations')} "
                 f"iterations; best delay {tb.get('delay_s', nan):.3f} s, magnitude "
                 f"{tb.get('magnitude_mm', nan):.3f} mm"] + self._shape_lines(icp, tb)
 
@@ -195,11 +203,14 @@ class EpisodicLearnerPlugin(LearnerPlugin):
         if icp.get("actuated_p2_p1") is None and len(theta_best) <= 2:
             return []
         fmt = lambda v: "n/a" if v is None else f"{v:.3f}"  # noqa: E731
-        rest = icp.get("max_mean_increase_vs_rest_pct")
-        return [f"P2/P1 {fmt(icp.get('baseline_p2_p1'))} -> {fmt(icp.get('actuated_p2_p1'))}, "
-                f"AMP amplification {fmt(icp.get('amplification_amp'))}, max mean increase vs "
-                f"rest {fmt(rest)} %; theta_best "
-                + ", ".join(f"{k} {v:.3f}" for k, v in theta_best.items())]
+        return [f"P2/P1 {fmt(icp.get('baseline_p2_p1'))} -> {fmt(icp.get('actuated_p2_p1'))}; "
+                "theta_best " + ", ".join(f"{k} {v:.3f}" for k, v in theta_best.items())]
+
+
+def _part(block: Mapping[str, Any], key: str, text: str) -> str:
+    """`text` formatted with block[key]; empty where the key is missing or null."""
+    value = block.get(key)
+    return "" if value is None else text.format(value)
 
 
 class GPUCBPlugin(EpisodicLearnerPlugin):

@@ -152,8 +152,8 @@ def test_learner_plugins_write_their_summary_lines():
     from icpwb.learning.learners import ContextualUCBPlugin
 
     summary = {"learning": {"iterations": 4, "theta_best": {"delay_s": 0.0812, "magnitude_mm": 0.9}},
-               "icp": {"baseline_mean_mmHg": 15.0, "baseline_amp_mmHg": 1.0,
-                       "actuated_mean_mmHg": 15.15, "actuated_amp_mmHg": 2.05,
+               "icp": {"baseline_mean_mmHg": 15.0, "baseline_p2p_mmHg": 1.0,
+                       "actuated_mean_mmHg": 15.15, "actuated_p2p_mmHg": 2.05,
                        "amplification": 2.05, "max_mean_increase_pct": 1.0}}
     final = ["ICP baseline: mean 15.000 mmHg, peak-to-peak 1.000 mmHg; actuated: mean 15.150 "
              "mmHg, peak-to-peak 2.050 mmHg",
@@ -161,6 +161,10 @@ def test_learner_plugins_write_their_summary_lines():
              "0.081 s, magnitude 0.900 mm"]
     assert GPUCBPlugin().summary_lines(summary) == final
     assert ContextualUCBPlugin().summary_lines(summary) == final  # no schedule: the same
+    summary["icp"] |= {"amplification_amp": 1.5, "max_mean_increase_vs_rest_pct": 1.25}
+    assert GPUCBPlugin().summary_lines(summary)[1] == (
+        "amplification 2.050 (AMP 1.500), max mean increase 1.00 % (1.25 % against the rest "
+        "before it), after 4 iterations; best delay 0.081 s, magnitude 0.900 mm")
     assert GPUCBPlugin().summary_lines({"learning": {}, "icp": {"beats": 3}}) == []  # not done
     stage = {"label": "rest", "heart_rate_bpm": [59.5, 60.5], "trained": True,
              "amplification": 1.9876, "max_mean_increase_pct": 0.5}

@@ -207,7 +207,7 @@ def _run(*args, timeout=300) -> subprocess.CompletedProcess:
 def _iterations(run_dir: Path) -> np.ndarray:
     with open_run(run_dir / "run.h5") as f:
         it = read_table(f, IterationRow)
-    return np.column_stack([it.iteration, it.delay_s, it.magnitude_mm, it.J, it.amp_mmHg])
+    return np.column_stack([it.iteration, it.delay_s, it.magnitude_mm, it.J, it.p2p_mmHg])
 
 
 @pytest.fixture(scope="module")

@@ -225,7 +225,7 @@ def test_an_iteration_table_without_the_pulse_columns_reads_them_as_nan(tmp_path
     import h5py
 
     old = ("iteration", "delay_s", "magnitude_mm", "start_s", "J", "settle_periods",
-           "counted_periods", "settled", "end_s", "amp_mmHg", "mean_mmHg")
+           "counted_periods", "settled", "end_s", "p2p_mmHg", "mean_mmHg")
     with h5py.File(tmp_path / "old.h5", "w") as f:
         for name in old:
             f[f"{IterationRow.PATH}/{name}"] = np.arange(3.0)

@@ -294,8 +294,9 @@ def test_a_throwaway_package_adds_a_controller_and_a_learner(fmu_dir, tmp_path, 
     assert g["controller"]["learner"] == {"told": 2}  # the learner's own state, logged
     # the learner's lines come from its plug-in's hook (the episodic loop's, reused)
     tb, icp = g["learning"]["theta_best"], g["icp"]
-    assert (f"  amplification {icp['amplification']:.3f}, max mean increase "
-            f"{icp['max_mean_increase_pct']:.2f} %, after 2 iterations; best delay "
+    assert (f"  amplification {icp['amplification']:.3f} (AMP {icp['amplification_amp']:.3f}), "
+            f"max mean increase {icp['max_mean_increase_pct']:.2f} % "
+            f"({icp['max_mean_increase_vs_rest_pct']:.2f} % against the rest before it), after 2 iterations; best delay "
             f"{tb['delay_s']:.3f} s, magnitude {tb['magnitude_mm']:.3f} mm") in printed
     bad = hold | {"name": "bad", "controller": {"type": "hold", "options": {"gain": 1}}}
     (tmp_path / "bad.yaml").write_text(yaml.safe_dump(bad))
@@ -457,7 +458,7 @@ def test_the_printed_summary_takes_each_plugins_lines_and_survives_a_broken_hook
             return summary["nope"]
 
     s = {"scenario": "s", "status": "complete", "icp": {"beats": 3, "beat_mean_mmHg": 15.0,
-                                                        "beat_amp_mmHg": 1.0},
+                                                        "beat_p2p_mmHg": 1.0},
          "constraint_violations": {"icp": 0}, "run_file": "r.h5"}
     print_summary(s, [Broken(), Lines(), object()])
     assert capsys.readouterr().out.splitlines()[1:] == [

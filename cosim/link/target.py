@@ -18,7 +18,7 @@ import numpy as np
 from icpwb.errors import ConfigError, RunFailed
 from icpwb.cosim.config.scenario import Loaded
 from icpwb.cosim.plugins import BeatView, Controller, ControllerError, LearnableController, learnable
-from icpwb.cosim.results.beats import mean_and_amplitude
+from icpwb.cosim.results.beats import mean_and_p2p
 from icpwb.cosim.run.runner import make_controller, run_scenario, with_overrides
 
 from . import frame as fr
@@ -76,7 +76,7 @@ class LinkTarget(Controller):
 
     def _on_period(self, period: BeatView) -> None:
         p = self.icp[: self.n_icp].copy()
-        mean, p2p = mean_and_amplitude(p) if p.size >= 2 else (float("nan"), float("nan"))
+        mean, p2p = mean_and_p2p(p) if p.size >= 2 else (float("nan"), float("nan"))
         conv = float(period.convergence_mm)
         beat = fr.Beat(self.beats, period.start_s, period.end_s, conv, mean, p2p,
                        self.violations, bool(np.isfinite(conv) and conv < self.epsilon), tuple(p))
