@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from pydantic import ValidationError
 
 from icpwb.cosim.config.scenario import SCENARIO_DIR, ScenarioError, load_scenario, parse_scenario
 from icpwb.cosim.results.recorder import open_run
@@ -191,7 +190,7 @@ def test_a_short_learning_run_with_a_3d_pulse(fmu_dir, tmp_path):
         assert f["learning/iterations"].attrs["free_parameters"] == "delay_s,magnitude_mm,rise_s"
         # The pulse applied has the rise asked: the reference's time strictly between
         # baseline and peak on its way up, in the last counted beat of each iteration.
-        t, ref = f["controller/time"][:], f["controller/reference_mm"][:]
+        ref = f["controller/reference_mm"][:]
         k, counted = f["controller/iteration"][:], f["controller/counted"][:]
         for row in range(4):
             sel = (k == row + 1) & (counted == 1)

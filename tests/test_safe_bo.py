@@ -14,7 +14,7 @@ from icpwb.cosim.results.recorder import open_run
 from icpwb.cosim.run.runner import run_scenario
 from icpwb.cosim.config.scenario import SCENARIO_DIR, load_scenario, parse_scenario
 from icpwb.learning.bo import UCBOptimizer
-from icpwb.learning.io import IterationRow, read_info, read_table
+from icpwb.learning.io import IterationRow, read_table
 from icpwb.learning.learners import (Constraint, SafeLearningOptions, SafeUCB, SafeUCBPlugin,
                                mean_rise_pct)
 
