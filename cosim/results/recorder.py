@@ -221,36 +221,54 @@ def _exact(ds: h5py.Dataset, data: np.ndarray) -> np.ndarray:
         return np.ascontiguousarray(data, dtype=dtype)
 
 
-def _put(ds: h5py.Dataset, data: np.ndarray, chunk_rows: int = 0) -> None:
+class _Extent:
+    """What appending to one dataset needs to know, asked of HDF5 once when a Stream
+    creates it (asking per block costs more than the write): its row count, kept here
+    as blocks are written (only this process writes it), its dtype and whether its
+    chunks go through filters."""
+
+    __slots__ = ("rows", "dtype", "filtered")
+
+    def __init__(self, ds: h5py.Dataset):
+        dsid = ds.id
+        self.rows, self.dtype = dsid.shape[0], dsid.dtype
+        self.filtered = dsid.get_create_plist().get_nfilters() > 0
+
+
+def _put(ds: h5py.Dataset, data: np.ndarray, chunk_rows: int = 0, extent: _Extent | None = None) -> None:
     """Append `data` (rows along axis 0) to `ds` through h5py's low-level API: its
     slicing machinery costs several times the write itself for blocks this small. A
     block that is exactly one new chunk (`chunk_rows`) is written as that chunk, past
-    the selection and the chunk cache (half the time again)."""
+    the selection and the chunk cache (half the time again). `extent`: the dataset's
+    facts held by the caller, updated here (None: asked of HDF5)."""
     dsid = ds.id
-    n = dsid.shape[0]
-    data = _exact(ds, data) if dsid.dtype.kind in "iu" and data.dtype.kind == "f" else \
-        np.ascontiguousarray(data, dtype=dsid.dtype)
+    ext = extent or _Extent(ds)
+    n, dtype = ext.rows, ext.dtype
+    data = _exact(ds, data) if dtype.kind in "iu" and data.dtype.kind == "f" else \
+        np.ascontiguousarray(data, dtype=dtype)
     dsid.set_extent((n + len(data), *data.shape[1:]))
+    ext.rows = n + len(data)  # the extent is set: a failed write below breaks the file anyway
     if chunk_rows and data.ndim == 1 and len(data) == chunk_rows and n % chunk_rows == 0:
-        compressed = dsid.get_create_plist().get_nfilters() > 0
-        dsid.write_direct_chunk((n,), _filtered(data) if compressed else data)
+        dsid.write_direct_chunk((n,), _filtered(data) if ext.filtered else data)
         return
     file_space = dsid.get_space()
     file_space.select_hyperslab((n,) + (0,) * (data.ndim - 1), data.shape)
     dsid.write(h5s.create_simple(data.shape), file_space, data)
 
 
-def _append(recorder: "Recorder | None", datasets: list, columns: list, chunk_rows: int = 0) -> None:
+def _append(recorder: "Recorder | None", datasets: list, columns: list, chunk_rows: int = 0,
+            extents: list | None = None) -> None:
     """Append columns[j] (rows along axis 0) to datasets[j], flushing each: a SWMR
     reader, or the file left by a SIGKILL, then has every row. `chunk_rows`: the
-    datasets' chunk length, when blocks of that length may fill whole chunks."""
+    datasets' chunk length, when blocks of that length may fill whole chunks;
+    `extents`: the datasets' `_Extent`s, when the caller holds them."""
     if recorder is not None:
         recorder.ensure_room(sum(c.nbytes for c in columns))
     ds = None
     try:
-        for ds, col in zip(datasets, columns):
+        for j, (ds, col) in enumerate(zip(datasets, columns)):
             if len(col):
-                _put(ds, col, chunk_rows)
+                _put(ds, col, chunk_rows, extents[j] if extents else None)
                 ds.id.flush()
     except OutputError:  # a value refused before it was written (_exact): the file is intact
         raise
@@ -283,6 +301,7 @@ class Stream:
             time.make_scale("time")
             for ds in self.datasets[1:]:
                 ds.dims[0].attach_scale(time)
+        self.extents = [_Extent(ds) for ds in self.datasets]
 
     def row(self) -> np.ndarray:
         """The next row to fill in place; call `commit` once it is filled."""
@@ -297,7 +316,7 @@ class Stream:
         if self.rows:
             data = self.block[: self.rows]
             _append(self.recorder, self.datasets, [data[:, j] for j in range(data.shape[1])],
-                    self.chunk_rows)
+                    self.chunk_rows, self.extents)
             self.rows = 0
 
 
@@ -312,6 +331,7 @@ class Table:
         self.datasets = [_growing(group, c[0], unit=c[1], rows=256, dtype=c[2] if len(c) > 2 else "f8")
                          for c in columns]
         self.integer = [j for j, ds in enumerate(self.datasets) if ds.dtype.kind in "iu"]
+        self.extents = [_Extent(ds) for ds in self.datasets]
         if self.datasets:
             self.datasets[0].make_scale(self.names[0])
             for ds in self.datasets[1:]:
@@ -328,7 +348,7 @@ class Table:
             if not (np.isfinite(col).all() and (col == np.round(col)).all()):
                 raise ValueError(f"table column '{self.names[j]}' holds counts; got {col.tolist()}")
         if len(data):
-            _append(self.recorder.writable(), self.datasets, list(data.T))
+            _append(self.recorder.writable(), self.datasets, list(data.T), extents=self.extents)
 
     def __len__(self) -> int:
         return self.datasets[0].shape[0] if self.datasets else 0
@@ -360,12 +380,13 @@ class Array:
 
     def __init__(self, recorder: "Recorder", ds: h5py.Dataset):
         self.recorder, self.datasets, self.row_shape = recorder, [ds], ds.shape[1:]
+        self.extents = [_Extent(ds)]
 
     def append(self, rows: np.ndarray) -> None:
         data = np.asarray(rows, dtype="f8")
         data = data[None] if data.shape == self.row_shape else data.reshape(-1, *self.row_shape)
         if len(data):
-            _append(self.recorder.writable(), self.datasets, [data])
+            _append(self.recorder.writable(), self.datasets, [data], extents=self.extents)
 
 
 def _create(path: Path) -> h5py.File:

@@ -33,6 +33,8 @@ from __future__ import annotations
 import json
 import os
 import time
+from math import isfinite
+from operator import ne
 from collections.abc import Callable
 from pathlib import Path
 
@@ -284,6 +286,8 @@ class Master:
             has_noise = bool(np.any(self.noise_std > 0))
             converted = bool(self.interface.measurement_conversions)
             m_scale, m_shift = self.meas_scale, self.meas_shift
+            act_lo, act_hi, act_index = self.act_lo, self.act_hi, self.act_index
+            clipped = np.empty(n_a)
             hb[HB_WHAT] = HB_CONTROLLER
             ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc.seed))
             ctrl.open_results(recorder)  # tables must exist before the file goes SWMR
@@ -333,11 +337,15 @@ class Master:
             crow[0] = t
             crow[1:1 + n_m] = y
             crow[1 + n_m + n_a:1 + n_m + 2 * n_a] = u_cmd
-            if not np.all(np.isfinite(u_cmd)):
+            # A handful of actuators: Python floats are cheaper than numpy reductions here.
+            cmd = u_cmd.tolist()
+            if not all(map(isfinite, cmd)):
                 raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
-            clipped = np.clip(u_cmd, self.act_lo, self.act_hi)
-            saturated += int(np.count_nonzero(clipped != u_cmd))
-            bus[self.act_index] = clipped
+            u_cmd.clip(act_lo, act_hi, out=clipped)
+            kept = clipped.tolist()
+            if kept != cmd:
+                saturated += sum(map(ne, kept, cmd))
+            bus[act_index] = clipped
             crow[1 + n_m:1 + n_m + n_a] = clipped
             crow[1 + n_m + 2 * n_a:1 + n_m + 2 * n_a + n_l] = log
             crow[-1] = dt_us
