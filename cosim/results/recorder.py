@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import errno
+import functools
 import gc
 import json
 import math
@@ -253,7 +254,14 @@ def _put(ds: h5py.Dataset, data: np.ndarray, chunk_rows: int = 0, extent: _Exten
         return
     file_space = dsid.get_space()
     file_space.select_hyperslab((n,) + (0,) * (data.ndim - 1), data.shape)
-    dsid.write(h5s.create_simple(data.shape), file_space, data)
+    dsid.write(_memory_space(data.shape), file_space, data)
+
+
+@functools.lru_cache(maxsize=64)
+def _memory_space(shape: tuple) -> h5s.SpaceID:
+    """The memory dataspace of a block's shape: a table grows by one row at a time, and
+    a dataspace made per row costs as much as the row's write."""
+    return h5s.create_simple(shape)
 
 
 def _append(recorder: "Recorder | None", datasets: list, columns: list, chunk_rows: int = 0,

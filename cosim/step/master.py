@@ -238,9 +238,10 @@ class Master:
 
     def non_finite(self) -> str | None:
         """The first FMU output on the bus that is NaN or infinite, named, or None."""
-        bad = np.flatnonzero(~np.isfinite(self.bus[:self.layout.n_outputs]))
-        if not bad.size:
+        finite = np.isfinite(self.bus[:self.layout.n_outputs])
+        if finite.all():  # the usual answer, without building the index list
             return None
+        bad = np.flatnonzero(~finite)
         ch = self.slots[int(bad[0])]
         return f"FMU {split_channel(ch)[0]} output {ch} is {self.bus[bad[0]]}"
 
