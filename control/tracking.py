@@ -71,8 +71,8 @@ class PulseReference:
         self.pending: PulseShape | None = None
         self.on_period: Callable[[Period], None] | None = None
         self._r = np.zeros(horizon)
-        self._steps = np.arange(1, horizon + 1)
         self._tab_shape, self._tab_stretch = None, None
+        self._wrap_tab, self._wrap_shape, self._wrap_stretch, self._wrap_rr = np.zeros(0), None, None, None
         self.reset()
 
     def reset(self) -> None:
@@ -143,13 +143,24 @@ class PulseReference:
             else:  # the table runs N ticks past the pulse: all of it is baseline
                 self._r[:] = self.shape.baseline_mm
             return self._r
-        ahead = (phase + self._steps) * self.dt
-        if wraps:
-            ahead = np.where(ahead >= rr, ahead - rr, ahead)
-        if self.stretch != 1.0:
-            ahead /= self.stretch
-        self._r[:] = self.shape.position(ahead)
+        self._r[:] = self._wrapped(rr, phase + self.N + 1)[phase + 1:phase + self.N + 1]
         return self._r
+
+    def _wrapped(self, rr: float, n: int) -> np.ndarray:
+        """The reference at ticks 0..n-1 since the trigger when the horizon reaches one RR
+        interval on (the next pulse is expected there), as a tick would compute it, the
+        same float operations: kept per shape, stretch and RR estimate, grown for later
+        phases (a missed trigger)."""
+        tab = self._wrap_tab
+        if (self.shape is not self._wrap_shape or self.stretch != self._wrap_stretch
+                or rr != self._wrap_rr or n > len(tab)):
+            ahead = np.arange(max(n + self.N, 2 * len(tab) if n > len(tab) else 0)) * self.dt
+            ahead = np.where(ahead >= rr, ahead - rr, ahead)
+            if self.stretch != 1.0:
+                ahead /= self.stretch
+            tab = self._wrap_tab = self.shape.position(ahead)
+            self._wrap_shape, self._wrap_stretch, self._wrap_rr = self.shape, self.stretch, rr
+        return tab
 
     def period_ticks(self) -> int | None:
         """The expected beat length in ticks (None while there is no RR estimate)."""
