@@ -3,7 +3,8 @@
     python benchmarks/learning_run.py [--scenario scenarios/modulation_90bpm.yaml] [--repeats 3]
 
 First the whole experiment is timed as a user runs it (median of the repeats, with the
-real-time factor, and the unprofiled time of the GP and of all HDF5 appends). Then one
+real-time factor, the process's CPU time, and the unprofiled time of the GP and of all
+HDF5 appends; on a shared machine the CPU figure is the one to compare). Then one
 more run under cProfile attributes the time to FMU stepping (the compiled stepping loop,
 or doStep and the get/set calls into the FMUs), the controller (trigger, reference,
 observer, QP), the GP (fit and acquisition), the learning results written as they arise
@@ -87,21 +88,27 @@ def main() -> int:
 
         build_all(Path(os.environ["ICPWB_FMU_DIR"]), log=lambda m: None)
         print(f"python {platform.python_version()}, cpus {os.cpu_count()}, scenario {Path(args.scenario).name}")
-        walls, appends, gps, summary = [], [], [], None
+        walls, cpus, appends, gps, summary = [], [], [], [], None
         for r in range(args.repeats):
             clock = AppendClock()
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             try:
                 summary = run_once(Path(args.scenario), Path(tmp) / f"r{r}")
             finally:
                 clock.close()
             walls.append(time.perf_counter() - t0)
+            cpus.append(time.process_time() - c0)
             appends.append(clock.seconds)
             gps.append(summary["controller"]["gp_time_s"])
         sim = summary["sim_time_s"]
         wall = statistics.median(walls)
         print(f"simulated {sim:.1f} s in {wall:.2f} s wall (median of {args.repeats}; min {min(walls):.2f} s)"
               f" -> {sim / wall:.1f}x real time (target >= 80x)")
+        # CPU seconds of this process: what a machine shared with other jobs still measures
+        # (wall time there includes the waits for a core).
+        cpu = statistics.median(cpus)
+        print(f"  CPU {cpu:.2f} s (median; min {min(cpus):.2f} s) -> {sim / cpu:.1f}x real time per CPU second;"
+              f" load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cpus")
         print(f"  iterations {summary['learning']['iterations']}, amplification "
               f"{summary['icp'].get('amplification', float('nan')):.3f}, controller tick p50 "
               f"{summary['controller_timing_us']['p50']:.1f} us, p99 {summary['controller_timing_us']['p99']:.1f} us")
