@@ -40,7 +40,9 @@ def test_cost_on_hand_computed_beats():
         cost(p, 2.0, 15.0, 1.0, "max")
     # Against a rest mean of 15.2 the shift is 0.175^2; the energies of the paper's E keep
     # the baseline mean.
-    assert cost(p, 2.0, 15.0, 1.0, rest_mean=15.2) == pytest.approx(-1.0 - 0.175 ** 2)
+    assert cost(p, 2.0, 15.0, 1.0, "mean_shift", rest_mean=15.2) == pytest.approx(-1.0 - 0.175 ** 2)
+    # mean_rise against the rest: r = 100 * 0.175 / 15.2 %, weighed by a0 = amp_ref / 2 = 1
+    assert cost(p, 2.0, 15.0, 1.0, rest_mean=15.2) == pytest.approx(-1.0 - (100 * 0.175 / 15.2) ** 2)
     assert cost(p, 2.0, 15.0, 1.0, "sum", rest_mean=15.2) == cost(p, 2.0, 15.0, 1.0, "sum")
 
 
