@@ -70,3 +70,4 @@ learning:
   max_settle_periods: 30    # beats waited at most; then scored anyway, flagged
   baseline_periods: 5
   final_periods: 10
+  rest_periods: 0           # no rest between iterations: the paper's loop

@@ -157,7 +157,7 @@ def test_the_rest_mean_removes_the_drift_from_the_mean_term(tmp_path):
     measured rest beats, J's mean term is taken against it, and the final run's rise is
     0.1 mmHg per mm against the rest before it (the initial baseline would add the drift)."""
     f = h5py.File(tmp_path / "run.h5", "w")
-    ctrl, tracking = _attached()
+    ctrl, tracking = _attached(energy="mean_shift", cost_lambda=1.0)  # the J written below
     ctrl.open_results(H5Sink(f))
     drive(ctrl, tracking, signal=drifting)
     assert ctrl.finished
