@@ -166,3 +166,46 @@ def test_export_ssp_of_a_plant_with_typed_and_converted_connections(fmu_dir, tmp
     s = run_scenario(parse_scenario(raw2, "b.yaml", tmp_path), tmp_path)
     t = run_scenario(parse_scenario(raw, "si.yaml", tmp_path), tmp_path)
     assert s["icp"]["mean_mmHg"] == t["icp"]["mean_mmHg"]  # the units are converted the same way
+
+
+@pytest.mark.parametrize("solver", ["{method: rk4, step: 0.0005}", "{method: cvode, rtol: 1.0e-8, max_step: 0.01}"])
+def test_export_ssp_keeps_interface_solver_and_step_and_the_round_trip_is_bit_identical(fmu_dir, tmp_path,
+                                                                                        solver):
+    """A Model Exchange plant exported and read back runs Model Exchange with the same
+    solver and communication step: the same traces to the last bit."""
+    from wbtest_scenarios import si_plant
+
+    fmu = c_fmus.build(c_fmus.SI_PHANTOM, tmp_path, 2, ("cs", "me"))
+    original = si_plant(fmu, "me_orig", f", interface: me, solver: {solver}", duration=0.5)
+    plant = original.scenario.plant
+    ssp = export_ssp(original, tmp_path / "me.ssp")
+    read_ssd(str(ssp))  # schema-valid
+    raw = copy.deepcopy(original.raw)
+    raw["name"] = "me_back"
+    raw["plant"] = {"ssp": str(ssp), "inputs": raw["plant"]["inputs"]}  # no step, interface or solver given
+    back = parse_scenario(raw, "back.yaml", tmp_path).scenario.plant
+    assert back.communication_step == plant.communication_step == 0.001
+    assert back.fmus["Brain"].interface == "me" and back.fmus["Balloon"].interface == "auto"
+    assert back.fmus["Brain"].solver == plant.fmus["Brain"].solver
+    assert back.fmus["Brain"].solver.method == solver.split()[1].rstrip(",")
+    a = traces(run_scenario(original, tmp_path))
+    b = traces(run_scenario(parse_scenario(raw, "back.yaml", tmp_path), tmp_path))
+    assert set(a) == set(b) and len(a["time"]) == 501
+    for k in a:
+        assert np.array_equal(a[k], b[k]), k
+    # the same plant through Co-Simulation differs: the round trip did not fall back to it
+    cs = traces(run_scenario(si_plant(fmu, "cs", duration=0.5), tmp_path))
+    assert not np.array_equal(cs["Brain.p_icp"], a["Brain.p_icp"])
+
+
+def test_a_scenario_overrides_the_ssps_step_and_interface(fmu_dir, tmp_path):
+    from wbtest_scenarios import si_plant
+
+    fmu = c_fmus.build(c_fmus.SI_PHANTOM, tmp_path, 2, ("cs", "me"))
+    ssp = export_ssp(si_plant(fmu, "me", ", interface: me, solver: {method: rk4}", duration=0.5),
+                     tmp_path / "me.ssp")
+    raw = {"name": "over", "duration": 0.5,
+           "plant": {"ssp": str(ssp), "communication_step": 0.002,
+                     "fmus": {"Brain": {"interface": "cs"}}}}
+    plant = parse_scenario(raw, "o.yaml", tmp_path).scenario.plant
+    assert plant.communication_step == 0.002 and plant.fmus["Brain"].interface == "cs"

@@ -16,7 +16,13 @@ the FMUs under resources/, a connector per connected variable (with its type and
 the connections (a LinearTransformation where the scenario gives factor or offset),
 parameters and constant inputs as inline parameter bindings (FMU variable names, as the
 standard says for components), the units the connectors use, the duration as the
-DefaultExperiment and the communication step in an annotation.
+DefaultExperiment. How the master runs the plant goes into `org.icp-workbench.cosim`
+annotations (elements in the urn:icp-workbench namespace): the communication step on the
+SSD (`<Cosim communicationStep=...>`), each FMU's interface and Model Exchange solver on
+its component (`<Component interface="me"><Solver method="rk4" step=.../></Component>`).
+Import reads them back (the scenario's own values win), so a plant exported and read
+back runs with the same interface, solver and step: the same traces to the last bit.
+Other tools ignore them, as the standard asks of unknown annotation types.
 
 fmpy's own `simulate_ssp` runs such a file. It differs from the master in ways the
 standard leaves open or fmpy simplifies: it steps the components in Jacobi fashion (each
@@ -41,6 +47,7 @@ NS = {"ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
       "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 ANNOTATION = "org.icp-workbench.cosim"
+OWN_NS = "urn:icp-workbench"  # the namespace of the workbench's elements inside its annotations
 
 
 class SSPError(ConfigError):
@@ -64,13 +71,62 @@ def _value(p):
     raise SSPError(f"parameter '{p.name}': {p.type} values are not supported")
 
 
-def _transformations(ssp: Path) -> dict[tuple, dict]:
-    """(startElement, startConnector, endElement, endConnector) -> {factor, offset,
-    suppress}, read from the SSD directly."""
+def _ssd_root(ssp: Path):
+    """The SSD's XML root (lxml), for what fmpy's reader does not keep."""
     from lxml import etree
 
     with zipfile.ZipFile(ssp) as z:
-        root = etree.fromstring(z.read("SystemStructure.ssd"))
+        return etree.fromstring(z.read("SystemStructure.ssd"))
+
+
+def _ours(parent, tag: str):
+    """The workbench's own element `tag` under parent's ssd:Annotations (None: absent)."""
+    for a in parent.findall("ssd:Annotations/ssc:Annotation", NS):
+        if a.get("type") == ANNOTATION:
+            el = a.find(f"{{{OWN_NS}}}{tag}")
+            if el is not None:
+                return el
+    return None
+
+
+_SOLVER_FIELDS = {"method": str, "rtol": float, "atol": float, "max_step": float, "step": float,
+                  "max_num_steps": int}
+
+
+def _annotations(ssp: Path, root) -> tuple[dict[str, dict], dict]:
+    """The workbench's annotations: component name -> {interface, solver}, and the plant's
+    own settings ({communication_step}), as `export_ssp` writes them."""
+    comps: dict[str, dict] = {}
+    system = root.find("ssd:System", NS)
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
+        el = _ours(c, "Component")
+        if el is None:
+            continue
+        entry: dict = {}
+        if el.get("interface"):
+            entry["interface"] = el.get("interface")
+        solver = el.find(f"{{{OWN_NS}}}Solver")
+        if solver is not None:
+            try:
+                entry["solver"] = {k: _SOLVER_FIELDS[k](v) for k, v in solver.attrib.items()}
+            except (KeyError, ValueError) as exc:
+                raise SSPError(f"{ssp.name}: component '{c.get('name')}': solver annotation "
+                               f"{dict(solver.attrib)} is not readable ({type(exc).__name__}: {exc})") from None
+        comps[c.get("name")] = entry
+    plant: dict = {}
+    cosim = _ours(root, "Cosim")
+    if cosim is not None and cosim.get("communicationStep"):
+        try:
+            plant["communication_step"] = float(cosim.get("communicationStep"))
+        except ValueError:
+            raise SSPError(f"{ssp.name}: communicationStep {cosim.get('communicationStep')!r} is "
+                           f"not a number") from None
+    return comps, plant
+
+
+def _transformations(ssp: Path, root) -> dict[tuple, dict]:
+    """(startElement, startConnector, endElement, endConnector) -> {factor, offset,
+    suppress}, read from the SSD directly."""
     out = {}
     system = root.find("ssd:System", NS)
     for c in system.findall("ssd:Connections/ssd:Connection", NS):
@@ -153,7 +209,12 @@ def read_plant(ssp: Path) -> dict:
                 if comp not in fmus or not var:
                     raise SSPError(f"{ssp.name}: system parameter '{p.name}' names no component variable")
                 fmus[comp].setdefault("parameters", {})[var] = _value(p)
-    trans = _transformations(ssp)
+    root = _ssd_root(ssp)
+    own, settings = _annotations(ssp, root)
+    for name, entry in own.items():
+        if name in fmus:
+            fmus[name] |= entry
+    trans = _transformations(ssp, root)
     connections = []
     for c in system.connections:
         if c.startElement is None or c.endElement is None:
@@ -171,7 +232,7 @@ def read_plant(ssp: Path) -> dict:
         connections.append(conn if len(conn) > 2 else f"{conn['from']} -> {conn['to']}")
     if not fmus:
         raise SSPError(f"{ssp.name}: the system has no FMU components")
-    return {"fmus": fmus, "connections": connections}
+    return {"fmus": fmus, "connections": connections, **settings}
 
 
 def _mkdir(p: Path) -> Path:
@@ -202,6 +263,8 @@ def expand_plant(plant: dict, base_dir: Path) -> dict:
             fmus[name] = spec
     plant["fmus"] = fmus
     plant["connections"] = got["connections"] + list(plant.get("connections") or [])
+    if "communication_step" in got:  # the scenario's own step wins
+        plant.setdefault("communication_step", got["communication_step"])
     return plant
 
 
@@ -233,6 +296,20 @@ def _param_xml(v, value) -> str:
     typ = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String",
            "Enumeration": "Enumeration"}[kind]
     return f'<ssv:Parameter name={quoteattr(v.name)}><ssv:{typ} value={quoteattr(text)}/></ssv:Parameter>'
+
+
+def _component_annotation(spec) -> str:
+    """How the master runs this FMU (interface, Model Exchange solver) as an SSD
+    annotation, which `read_plant` reads back ("" when the FMU runs with the defaults)."""
+    if spec.interface == "auto" and spec.solver is None:
+        return ""
+    solver = ""
+    if spec.solver is not None:
+        attrs = " ".join(f"{k}={quoteattr(v if isinstance(v, str) else repr(v))}"
+                         for k, v in spec.solver.model_dump(exclude_none=True).items())
+        solver = f"<Solver {attrs}/>"
+    return (f'        <ssd:Annotations><ssc:Annotation type="{ANNOTATION}"><Component xmlns="{OWN_NS}" '
+            f'interface="{spec.interface}">{solver}</Component></ssc:Annotation></ssd:Annotations>\n')
 
 
 def export_ssp(loaded, out: Path, paths: dict[str, Path] | None = None) -> Path:
@@ -288,7 +365,8 @@ def export_ssp(loaded, out: Path, paths: dict[str, Path] | None = None) -> Path:
                        "        </ssd:ParameterBindings>\n")
         conn_xml = ("        <ssd:Connectors>\n" + "\n".join(rows) + "\n        </ssd:Connectors>\n") if rows else ""
         comps.append(f'      <ssd:Component name={quoteattr(name)} type="{FMU_TYPE}" '
-                     f'source="resources/{name}.fmu">\n{conn_xml}{binding}      </ssd:Component>\n')
+                     f'source="resources/{name}.fmu">\n{conn_xml}{binding}{_component_annotation(spec)}'
+                     f'      </ssd:Component>\n')
     links = []
     for link in plant.link_specs:
         a, av = split_channel(link.src)
@@ -321,7 +399,7 @@ def export_ssp(loaded, out: Path, paths: dict[str, Path] | None = None) -> Path:
            + "  </ssd:System>\n"
            + ("  <ssd:Units>\n" + "".join(unit_rows) + "  </ssd:Units>\n" if unit_rows else "")
            + f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{sc.duration!r}"/>\n'
-           + f'  <ssd:Annotations><ssc:Annotation type="{ANNOTATION}"><Cosim xmlns="urn:icp-workbench" '
+           + f'  <ssd:Annotations><ssc:Annotation type="{ANNOTATION}"><Cosim xmlns="{OWN_NS}" '
              f'communicationStep="{plant.communication_step!r}" coupling="Gauss-Seidel, in the order of '
              f'the components"/></ssc:Annotation></ssd:Annotations>\n'
            + "</ssd:SystemStructureDescription>\n")
