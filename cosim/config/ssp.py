@@ -1,15 +1,27 @@
 """SSP (System Structure and Parameterization 1.0): a plant read from, or written to, an .ssp.
 
-Import (`plant: {ssp: system.ssp}`): the SSD is read with fmpy's `fmpy.ssp.ssd.read_ssd`
-(schema-validated). Each FMU component of the top-level system becomes an entry of
-`plant.fmus` (its FMU is extracted into a cache folder keyed by the SSP's sha256), its
-inline or referenced parameter bindings (.ssv) become its `parameters`, and each
+Import (`plant: {ssp: system.ssp}`): SSP 1.0 (as fmpy and libcosim write it) and SSP 2.0
+(`version="2.0"`, as OMSimulator 3 writes it; the published 2.0 schema keeps the SSP1
+namespaces and adds the FMI 3 value types). The SSD is read with lxml; a 1.x document
+(SSD and each .ssv it references) is first validated with fmpy's SSP 1.0 schemas, a 2.0
+document is checked by this reader (fmpy bundles no 2.0 schema). Each FMU component of the
+top-level system becomes an entry of `plant.fmus` (its FMU is extracted into a cache
+folder keyed by the SSP's sha256), with its `implementation` (ModelExchange -> interface
+me, CoSimulation -> cs); its inline or referenced parameter bindings (.ssv, any SSP 2.0
+value type) become its `parameters`. System-level bindings set component parameters,
+named `Component.variable`, or give the system's own connectors a value (a parameter,
+or an input's start value, as OMSimulator writes them), which their connections pass
+on, after their LinearTransformation, as start values of the component variables they
+end at. Each
 connection between two components becomes a connection, with its
-`ssc:LinearTransformation` (factor, offset: read here, fmpy's reader looks for it under
-the wrong namespace) and `suppressUnitConversion`. Entries the scenario itself gives
-under `plant.fmus` (parameters, interface, solver) and `plant.connections` are merged
-over the SSP's. Refused, with a message: nested systems, signal dictionaries, components
-that are not FMUs, connections to the system's own connectors, parameter mappings.
+`ssc:LinearTransformation` (factor, offset) and `suppressUnitConversion`. The
+communication step is read from the workbench's annotation, else libcosim's
+osp:FixedStepAlgorithm baseStepSize or OMSimulator's oms:SimulationInformation stepSize.
+Entries the scenario itself gives under `plant.fmus` (parameters, interface, solver),
+`plant.connections` and `plant.communication_step` are merged over the SSP's. Refused,
+with a message: nested systems, signal dictionaries, components that are not FMUs,
+connections to the system's own input/output connectors, parameter mappings, mapping
+transformations.
 
 Export (`icpwb export-ssp SCENARIO [--out FILE]`): the plant of a scenario as an .ssp:
 the FMUs under resources/, a connector per connected variable (with its type and unit),
@@ -58,27 +70,6 @@ def cache_dir() -> Path:
     return Path(os.environ.get("ICPWB_SSP_CACHE", Path(tempfile.gettempdir()) / "icpwb-ssp"))
 
 
-def _value(p):
-    """A parameter of fmpy's ParameterSet as the scenario writes it."""
-    if p.type == "Real":
-        return float(p.value)
-    if p.type == "Integer":
-        return int(p.value)
-    if p.type == "Boolean":
-        return str(p.value).strip().lower() in ("true", "1")
-    if p.type in ("String", "Enumeration"):
-        return str(p.value)
-    raise SSPError(f"parameter '{p.name}': {p.type} values are not supported")
-
-
-def _ssd_root(ssp: Path):
-    """The SSD's XML root (lxml), for what fmpy's reader does not keep."""
-    from lxml import etree
-
-    with zipfile.ZipFile(ssp) as z:
-        return etree.fromstring(z.read("SystemStructure.ssd"))
-
-
 def _ours(parent, tag: str):
     """The workbench's own element `tag` under parent's ssd:Annotations (None: absent)."""
     for a in parent.findall("ssd:Annotations/ssc:Annotation", NS):
@@ -124,49 +115,99 @@ def _annotations(ssp: Path, root) -> tuple[dict[str, dict], dict]:
     return comps, plant
 
 
-def _transformations(ssp: Path, root) -> dict[tuple, dict]:
-    """(startElement, startConnector, endElement, endConnector) -> {factor, offset,
-    suppress}, read from the SSD directly."""
-    out = {}
-    system = root.find("ssd:System", NS)
-    for c in system.findall("ssd:Connections/ssd:Connection", NS):
-        key = (c.get("startElement"), c.get("startConnector"), c.get("endElement"), c.get("endConnector"))
-        t = c.find("ssc:LinearTransformation", NS)
-        if t is None:
-            t = c.find("ssd:LinearTransformation", NS)
-        entry = {"factor": float(t.get("factor", 1.0)) if t is not None else 1.0,
-                 "offset": float(t.get("offset", 0.0)) if t is not None else 0.0,
-                 "suppress": c.get("suppressUnitConversion", "false") == "true"}
-        for other in ("BooleanMappingTransformation", "IntegerMappingTransformation",
-                      "EnumerationMappingTransformation"):
-            if c.find(f"ssc:{other}", NS) is not None:
-                raise SSPError(f"{ssp.name}: connection {key[0]}.{key[1]} -> {key[2]}.{key[3]}: "
-                               f"{other} is not supported")
-        out[key] = entry
+_SSV_KIND = {"Real": float, "Float64": float, "Float32": float, "Integer": int, "Int8": int,
+             "UInt8": int, "Int16": int, "UInt16": int, "Int32": int, "UInt32": int, "Int64": int,
+             "UInt64": int, "Boolean": bool, "String": str, "Enumeration": str}
+
+
+def _value(ssp: Path, p) -> tuple[str, object]:
+    """(name, value) of an ssv:Parameter element, as the scenario writes it."""
+    name = p.get("name")
+    for child in p:
+        if not isinstance(child.tag, str) or not child.tag.startswith(f"{{{NS['ssv']}}}"):
+            continue
+        typ = child.tag.split("}", 1)[1]
+        if typ not in _SSV_KIND:
+            raise SSPError(f"{ssp.name}: parameter '{name}': {typ} values are not supported")
+        text = child.get("value")
+        if text is None:
+            raise SSPError(f"{ssp.name}: parameter '{name}': its {typ} has no value")
+        conv = _SSV_KIND[typ]
+        if conv is bool:
+            if text.strip() not in ("true", "false", "1", "0"):
+                raise SSPError(f"{ssp.name}: parameter '{name}': {text!r} is not a valid {typ}")
+            return name, text.strip() in ("true", "1")
+        if conv is str:
+            return name, text
+        try:
+            return name, conv(text.strip())
+        except ValueError:
+            raise SSPError(f"{ssp.name}: parameter '{name}': {text!r} is not a valid {typ}") from None
+    raise SSPError(f"{ssp.name}: parameter '{name}' has no value element")
+
+
+def _validate(ssp: Path, root, schema: str, what: str) -> None:
+    """Schema-validate an SSP 1.0 document with fmpy's schemas (an SSP 2.0 document is
+    checked by the reader itself: fmpy bundles only the 1.0 schemas)."""
+    from fmpy.ssp.ssd import validate_tree
+
+    try:
+        validate_tree(root, schema)
+    except Exception as exc:
+        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+        raise SSPError(f"{ssp.name}: invalid {what} ({'; '.join(lines[:2])})") from None
+
+
+def _xml(ssp: Path, member: str, what: str):
+    """The parsed XML of one member of the archive."""
+    from lxml import etree
+
+    with zipfile.ZipFile(ssp) as z:
+        try:
+            data = z.read(member)
+        except KeyError:
+            raise SSPError(f"{ssp.name}: {what} {member} is not in the archive") from None
+    try:
+        return etree.fromstring(data)
+    except etree.XMLSyntaxError as exc:
+        raise SSPError(f"{ssp.name}: {member} is not well-formed XML ({exc})") from None
+
+
+def _version(ssp: Path, root, what: str) -> str:
+    """The document's SSP version: 1.x (validated with fmpy's SSP 1.0 schemas) or 2.0
+    (OMSimulator 3 writes it; the published SSP 2.0 schema keeps the SSP1 namespaces)."""
+    v = root.get("version") or ""
+    if not (v.startswith("1.") or v == "2.0"):
+        raise SSPError(f"{ssp.name}: {what} version {v!r} is not supported (1.x or 2.0)")
+    return v
+
+
+def _bindings(ssp: Path, element, what: str) -> dict[str, object]:
+    """The parameters bound on an SSD element (inline or in a referenced .ssv), names with
+    the binding's prefix removed; parameter mappings are refused."""
+    out: dict[str, object] = {}
+    for b in element.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        if b.find("ssd:ParameterMapping", NS) is not None:
+            raise SSPError(f"{ssp.name}: {what}: parameter mappings are not supported")
+        sets = b.findall("ssd:ParameterValues/ssv:ParameterSet", NS)
+        if b.get("source"):
+            src = b.get("source").split("#", 1)[0]
+            doc = _xml(ssp, src, "parameter values")
+            if _version(ssp, doc, src).startswith("1."):
+                _validate(ssp, doc, "SystemStructureParameterValues.xsd", src)
+            sets.append(doc)
+        prefix = b.get("prefix") or ""
+        for ps in sets:
+            for p in ps.findall("ssv:Parameters/ssv:Parameter", NS):
+                name, value = _value(ssp, p)
+                out[name[len(prefix):] if prefix and name.startswith(prefix) else name] = value
     return out
 
 
-def read_plant(ssp: Path) -> dict:
-    """The plant mapping ({fmus, connections}) an SSP file describes."""
-    from fmpy.ssp.ssd import Component, System, read_ssd
-
-    ssp = Path(ssp)
-    if not ssp.is_file():
-        raise SSPError(f"{ssp}: no such SSP file")
-    if not zipfile.is_zipfile(ssp):
-        raise SSPError(f"{ssp}: not an SSP (the file is not a zip archive)")
-    try:
-        check_archive(ssp, "SSP")
-    except ValueError as exc:
-        raise SSPError(str(exc)) from None
-    try:
-        ssd = read_ssd(str(ssp))
-    except Exception as exc:
-        lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
-        raise SSPError(f"{ssp.name}: invalid SystemStructure.ssd ({'; '.join(lines[:2])})") from None
+def _extract(ssp: Path) -> Path:
+    """The SSP extracted once into the cache (keyed by its sha256)."""
     from icpwb.cosim.fmi.fmu import sha256
 
-    system = ssd.system
     target = cache_dir() / sha256(ssp)[:16]
     if not (target / ".complete").exists():
         if target.exists():  # an extraction that did not finish
@@ -179,59 +220,168 @@ def read_plant(ssp: Path) -> dict:
             os.replace(tmp, target)
         except OSError:  # another process extracted it first
             shutil.rmtree(tmp, ignore_errors=True)
+    return target
+
+
+_IMPLEMENTATION = {"any": "auto", "CoSimulation": "cs", "ModelExchange": "me"}
+
+
+def _components(ssp: Path, system, target: Path) -> dict[str, dict]:
+    """name -> plant.fmus entry of each FMU component of the system."""
     fmus: dict[str, dict] = {}
-    for el in system.elements:
-        if isinstance(el, System):
-            raise SSPError(f"{ssp.name}: nested system '{el.name}' is not supported (flatten it)")
-        if not isinstance(el, Component):
-            raise SSPError(f"{ssp.name}: element '{el.name}' ({type(el).__name__}) is not supported")
-        if el.type not in (None, FMU_TYPE) or not el.source or not el.source.lower().endswith(".fmu"):
-            raise SSPError(f"{ssp.name}: component '{el.name}' is not an FMU ({el.type or el.source})")
-        params: dict = {}
-        for binding in el.parameterBindings:
-            if any(m.mappingEntries for m in binding.parameterMapping):
-                raise SSPError(f"{ssp.name}: component '{el.name}': parameter mappings are not supported")
-            for ps in binding.parameterValues:
-                for p in ps.parameters:
-                    name = p.name
-                    for prefix in (binding.prefix, f"{el.name}."):
-                        if prefix and name.startswith(prefix):
-                            name = name[len(prefix):]
-                    params[name] = _value(p)
-        path = target / el.source
+    elements = system.find("ssd:Elements", NS)
+    for el in (elements if elements is not None else []):
+        if not isinstance(el.tag, str):  # a comment
+            continue
+        kind, name = el.tag.split("}", 1)[-1], el.get("name")
+        if kind == "System":
+            raise SSPError(f"{ssp.name}: nested system '{name}' is not supported (flatten it)")
+        if kind != "Component":
+            raise SSPError(f"{ssp.name}: element '{name}' ({kind}) is not supported")
+        source, typ = el.get("source") or "", el.get("type")
+        if typ not in (None, FMU_TYPE) or not source.lower().endswith(".fmu"):
+            raise SSPError(f"{ssp.name}: component '{name}' is not an FMU ({typ or source})")
+        params = {k.removeprefix(f"{name}."): v for k, v in _bindings(ssp, el, f"component '{name}'").items()}
+        path = target / source
         if not path.is_file():
-            raise SSPError(f"{ssp.name}: component '{el.name}': {el.source} is not in the archive")
-        fmus[el.name] = {"path": str(path), **({"parameters": params} if params else {})}
-    for binding in system.parameterBindings:
-        for ps in binding.parameterValues:
-            for p in ps.parameters:
-                comp, _, var = p.name.partition(".")
-                if comp not in fmus or not var:
-                    raise SSPError(f"{ssp.name}: system parameter '{p.name}' names no component variable")
-                fmus[comp].setdefault("parameters", {})[var] = _value(p)
-    root = _ssd_root(ssp)
-    own, settings = _annotations(ssp, root)
-    for name, entry in own.items():
-        if name in fmus:
-            fmus[name] |= entry
-    trans = _transformations(ssp, root)
-    connections = []
-    for c in system.connections:
-        if c.startElement is None or c.endElement is None:
-            raise SSPError(f"{ssp.name}: connection {c.startElement or '(system)'}.{c.startConnector} -> "
-                           f"{c.endElement or '(system)'}.{c.endConnector}: connections to the system's own "
-                           f"connectors are not supported")
-        t = trans.get((c.startElement, c.startConnector, c.endElement, c.endConnector), {})
-        conn: dict = {"from": f"{c.startElement}.{c.startConnector}", "to": f"{c.endElement}.{c.endConnector}"}
-        if t.get("factor", 1.0) != 1.0:
-            conn["factor"] = t["factor"]
-        if t.get("offset", 0.0) != 0.0:
-            conn["offset"] = t["offset"]
-        if t.get("suppress"):
-            conn["convert_units"] = False
-        connections.append(conn if len(conn) > 2 else f"{conn['from']} -> {conn['to']}")
+            raise SSPError(f"{ssp.name}: component '{name}': {source} is not in the archive")
+        fmus[name] = {"path": str(path), **({"parameters": params} if params else {})}
+        impl = _IMPLEMENTATION.get(el.get("implementation") or "any")
+        if impl is None:
+            raise SSPError(f"{ssp.name}: component '{name}': implementation {el.get('implementation')!r} "
+                           f"is not supported (any, CoSimulation, ModelExchange)")
+        if impl != "auto":
+            fmus[name]["interface"] = impl
     if not fmus:
         raise SSPError(f"{ssp.name}: the system has no FMU components")
+    return fmus
+
+
+def _system_parameters(ssp: Path, system, fmus: dict[str, dict]) -> dict[str, object]:
+    """Apply the system-level bindings: a value named `Comp.var` goes to that component;
+    a value of one of the system's own connectors (a parameter, or an input's start value,
+    as OMSimulator writes them) is returned: its connections pass it on."""
+    sname = system.get("name")
+    own_names = {c.get("name") for c in system.findall("ssd:Connectors/ssd:Connector", NS)}
+    own: dict[str, object] = {}
+    for pname, value in _bindings(ssp, system, f"system '{sname}'").items():
+        comp, _, var = pname.partition(".")
+        if pname in own_names:
+            own[pname] = value
+        elif comp in fmus and var:
+            fmus[comp].setdefault("parameters", {})[var] = value
+        elif comp == sname and var in own_names:  # named with the system, as OMSimulator does
+            own[var] = value
+        else:
+            raise SSPError(f"{ssp.name}: system parameter '{pname}' names no component variable "
+                           f"and no connector of the system")
+    return own
+
+
+def _transformation(ssp: Path, c, text: str) -> dict:
+    """{factor, offset} of a connection's LinearTransformation (identity without one);
+    the mapping transformations are refused."""
+    t = c.find("ssc:LinearTransformation", NS)
+    if t is None:
+        t = c.find("ssd:LinearTransformation", NS)  # where fmpy's reader looks for it
+    for other in ("BooleanMappingTransformation", "IntegerMappingTransformation",
+                  "EnumerationMappingTransformation"):
+        if c.find(f"ssc:{other}", NS) is not None:
+            raise SSPError(f"{ssp.name}: connection {text}: {other} is not supported")
+    try:
+        return {"factor": float(t.get("factor", 1.0)) if t is not None else 1.0,
+                "offset": float(t.get("offset", 0.0)) if t is not None else 0.0}
+    except ValueError:
+        raise SSPError(f"{ssp.name}: connection {text}: LinearTransformation {dict(t.attrib)} "
+                       f"is not numeric") from None
+
+
+def _connections(ssp: Path, system, fmus: dict[str, dict], own: dict[str, object]) -> list:
+    """The plant's connections; a connection from a system parameter connector sets the
+    component parameter it ends at (after its LinearTransformation)."""
+    out = []
+    for c in system.findall("ssd:Connections/ssd:Connection", NS):
+        a, av, b, bv = (c.get("startElement") or None, c.get("startConnector"),
+                        c.get("endElement") or None, c.get("endConnector"))  # "" also: the system
+        text = f"{a or '(system)'}.{av} -> {b or '(system)'}.{bv}"
+        t = _transformation(ssp, c, text)
+        if a is None and av in own and b in fmus:
+            value = own[av]
+            if (t["factor"], t["offset"]) != (1.0, 0.0):
+                value = t["factor"] * float(value) + t["offset"]
+            fmus[b].setdefault("parameters", {})[bv] = value
+            continue
+        if a is None or b is None:
+            raise SSPError(f"{ssp.name}: connection {text}: connections to the system's own "
+                           f"connectors are not supported")
+        if a not in fmus or b not in fmus:
+            raise SSPError(f"{ssp.name}: connection {text}: no component '{a if a not in fmus else b}'")
+        conn: dict = {"from": f"{a}.{av}", "to": f"{b}.{bv}"}
+        if t["factor"] != 1.0:
+            conn["factor"] = t["factor"]
+        if t["offset"] != 0.0:
+            conn["offset"] = t["offset"]
+        if c.get("suppressUnitConversion", "false") == "true":
+            conn["convert_units"] = False
+        out.append(conn if len(conn) > 2 else f"{conn['from']} -> {conn['to']}")
+    return out
+
+
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+
+
+def _foreign_step(root, system) -> float | None:
+    """The communication step other tools annotate: libcosim's osp:FixedStepAlgorithm
+    baseStepSize (under the DefaultExperiment), OMSimulator's oms:SimulationInformation
+    or oms:FixedStepMaster stepSize (under the system); None when none is there."""
+    found = [(el, "baseStepSize") for el in root.iter(f"{{{OSP_NS}}}FixedStepAlgorithm")]
+    found += [(el, "stepSize") for tag in ("SimulationInformation", "FixedStepMaster")
+              for el in system.iter(f"{{{OMS_NS}}}{tag}")]
+    for el, attr in found:
+        if el.get(attr):
+            try:
+                return float(el.get(attr))
+            except ValueError:
+                raise SSPError(f"communication step {attr}={el.get(attr)!r} is not a number") from None
+    return None
+
+
+def read_plant(ssp: Path) -> dict:
+    """The plant mapping ({fmus, connections}, and communication_step when the SSP gives
+    one) an SSP file describes: SSP 1.0 (fmpy, libcosim) or 2.0 (OMSimulator 3)."""
+    ssp = Path(ssp)
+    if not ssp.is_file():
+        raise SSPError(f"{ssp}: no such SSP file")
+    if not zipfile.is_zipfile(ssp):
+        raise SSPError(f"{ssp}: not an SSP (the file is not a zip archive)")
+    try:
+        check_archive(ssp, "SSP")
+    except ValueError as exc:
+        raise SSPError(str(exc)) from None
+    root = _xml(ssp, "SystemStructure.ssd", "the system structure")
+    if root.tag != f"{{{NS['ssd']}}}SystemStructureDescription":
+        raise SSPError(f"{ssp.name}: invalid SystemStructure.ssd (its root is {root.tag}, not "
+                       f"ssd:SystemStructureDescription)")
+    if _version(ssp, root, "SystemStructure.ssd").startswith("1."):
+        _validate(ssp, root, "SystemStructureDescription.xsd", "SystemStructure.ssd")
+    system = root.find("ssd:System", NS)
+    if system is None:
+        raise SSPError(f"{ssp.name}: invalid SystemStructure.ssd (no ssd:System)")
+    fmus = _components(ssp, system, _extract(ssp))
+    own = _system_parameters(ssp, system, fmus)
+    annotated, settings = _annotations(ssp, root)
+    for name, entry in annotated.items():
+        if name in fmus:
+            fmus[name] |= entry
+    connections = _connections(ssp, system, fmus, own)
+    if "communication_step" not in settings:
+        try:
+            step = _foreign_step(root, system)
+        except SSPError as exc:
+            raise SSPError(f"{ssp.name}: {exc}") from None
+        if step is not None:
+            settings["communication_step"] = step
     return {"fmus": fmus, "connections": connections, **settings}
 
 
