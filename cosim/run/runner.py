@@ -22,6 +22,7 @@ import numpy as np
 from icpwb.cosim.fmi.fmu import FMUError
 from icpwb.errors import RunFailed  # noqa: F401 (callers import it from here)
 from icpwb.cosim.step.master import HB_OTHER, HB_PHASE, HB_WHAT, Interrupted, Master, StopFlag
+from icpwb.cosim.step.stepper import HB_CONTROLLER, HB_TIME
 from icpwb.cosim.results.metrics import beat_table, summarise
 from icpwb.cosim.plugins import (
     Controller,
@@ -225,6 +226,9 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                 status = "complete"
             except (KeyboardInterrupt, Interrupted) as exc:
                 status, error = "interrupted", str(exc) or "interrupted by Ctrl-C"
+                raised = _raised_by_code(exc, signals.flag, hb, master)
+                if raised:
+                    status, error = "failed", raised
             except (FMUError, ControllerError, ScenarioError, PluginError) as exc:
                 status, error = "failed", str(exc).splitlines()[0]
                 debug_traceback()
@@ -277,6 +281,24 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
     return summary
 
 
+def _raised_by_code(exc: BaseException, flag: StopFlag, hb, master) -> str | None:
+    """The error of a KeyboardInterrupt that no signal caused (None: a real Ctrl-C). The
+    signal handler raises only after a first Ctrl-C set the stop flag, so one raised
+    with the flag unset came from the run's own code: a controller, a plug-in or an FMU
+    callback, named from the heartbeat."""
+    if not isinstance(exc, KeyboardInterrupt) or flag.reason is not None:
+        return None
+    what, t = int(hb[HB_WHAT]), hb[HB_TIME]
+    units = getattr(master, "units", None) or []
+    if what == int(HB_CONTROLLER):
+        who = f"controller raised at t={t:.6g} s"
+    elif 0 <= what < len(units):
+        who = f"{units[what].name} raised at t={t:.6g} s"
+    else:
+        who = "the run's own code raised (a controller or plug-in, outside its tick)"
+    return f"{who}: KeyboardInterrupt (not a Ctrl-C: no signal was received)"
+
+
 def _stop_fields(counters: dict) -> dict:
     """Why and when the stepping ended (duration, controller_finished, fmu_terminated:
     then which FMU and what it said), for summary.json and /run_end."""
@@ -319,10 +341,35 @@ def _controller_blocks(controller: Controller, summary: dict) -> dict:
     """The controller's own summary blocks; a controller raising here leaves the run as it
     is, with the error in the summary."""
     out: dict = {}
+    odd: list[str] = []
     try:
-        out["controller"] = controller.summary()
+        own = controller.summary()
+        if not isinstance(own, dict):
+            odd.append(f"summary() returned {type(own).__name__}, not a dict")
+            own = {"value": own}
+        out["controller"] = _json_plain(own, "controller", odd)
         for name, block in controller.summary_blocks().items():
-            out[name] = (summary.get(name) or {}) | block
+            out[name] = (summary.get(name) or {}) | _json_plain(dict(block), name, odd)
     except Exception as exc:
         out["controller_summary_error"] = f"{type(exc).__name__}: {exc}".splitlines()[0]
+    if odd and "controller_summary_error" not in out:
+        out["controller_summary_error"] = "; ".join(odd[:3]) + ": kept as its repr"
     return out
+
+
+def _json_plain(value, path: str, odd: list[str]):
+    """`value` with what JSON cannot carry (any object but dict, list, str, number, bool,
+    None and numpy scalars or arrays) replaced by its repr, each such path in `odd`: a
+    controller's summary must not make a finished run's summary.json fail to write."""
+    if isinstance(value, dict):
+        return {str(k): _json_plain(v, f"{path}.{k}", odd) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_plain(v, f"{path}[{i}]", odd) for i, v in enumerate(value)]
+    if isinstance(value, np.ndarray):
+        return _json_plain(value.tolist(), path, odd)
+    if isinstance(value, np.generic):
+        return value.item()
+    if value is None or isinstance(value, (str, bool, int, float)):
+        return value
+    odd.append(f"{path} is {type(value).__name__}")
+    return repr(value)

@@ -1,0 +1,67 @@
+"""The fault suite: each class of fault of the adversarial review, tried with parts the
+tests build (C FMUs, throwaway controllers, hostile files). Each must end clean: a
+one-line message naming the part, the time and the cause, an exit code and a file
+status that tell the truth, and nothing already written lost. docs/faults.md has a row
+for each, naming its test here or where the class is tried in depth."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from icpwb.cosim.results.recorder import open_run, run_info
+from icpwb.cosim.run.runner import RunFailed, run_scenario
+from wbtest_scenarios import THREE_FMU, scenario, write
+
+TESTS = Path(__file__).parent
+
+
+def three_fmu(cls: str) -> str:
+    return (THREE_FMU.replace("wbtest_controllers:Hold", f"wbtest_faults:{cls}")
+            .replace("options: {{target_mm: 1.2}}", "options: {{}}"))
+
+
+def icpwb(args: list[str], cwd: Path, timeout: float = 120) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(TESTS)}
+    return subprocess.run([sys.executable, "-m", "icpwb.cosim.cli", *args], cwd=cwd, capture_output=True,
+                          text=True, timeout=timeout, env=env)
+
+
+# --- controllers ------------------------------------------------------------------------
+def test_a_controller_raising_keyboard_interrupt_is_a_controller_error_not_ctrl_c(fmu_dir, tmp_path):
+    with pytest.raises(RunFailed) as info:
+        run_scenario(scenario(three_fmu("Interrupting"), tmp_path, name="kbi", duration=0.5), tmp_path)
+    assert info.value.status == "failed"
+    msg = str(info.value)
+    assert "\n" not in msg
+    assert "controller raised at t=0.2 s: KeyboardInterrupt" in msg and "not a Ctrl-C" in msg
+    with open_run(tmp_path / "kbi" / "run.h5") as f:
+        assert run_info(f)["status"] == "failed"
+        assert f["traces/time"].shape[0] >= 200  # the data up to the tick (0.2 s at 1 ms) kept
+
+
+def test_icpwb_run_exits_1_not_130_for_a_controllers_keyboard_interrupt(fmu_dir, tmp_path):
+    path = write(three_fmu("Interrupting"), tmp_path / "kbi.yaml", duration=0.5)
+    proc = icpwb(["run", str(path)], tmp_path)
+    assert proc.returncode == 1, proc.stderr
+    assert "KeyboardInterrupt" in proc.stderr and "interrupted" not in proc.stderr
+
+
+@pytest.mark.parametrize("cls, why", [
+    ("PlainSummary", "summary() returned Opaque, not a dict; controller.value is Opaque"),
+                                      ("PlainBlocks", "controller.state is Opaque")])
+def test_a_summary_that_is_no_json_leaves_a_finished_run_complete(fmu_dir, tmp_path, cls, why):
+    s = run_scenario(scenario(three_fmu(cls), tmp_path, name=cls.lower(), duration=0.5), tmp_path)
+    assert s["status"] == "complete"
+    on_disk = json.loads((tmp_path / cls.lower() / "summary.json").read_text())
+    assert on_disk["status"] == "complete"
+    assert "<Opaque>" in json.dumps(on_disk["controller"])
+    assert on_disk["controller_summary_error"] == f"{why}: kept as its repr"
+    if cls == "PlainBlocks":
+        assert on_disk["controller"]["gain"] == 2.0  # the rest of the summary is kept
+    with open_run(tmp_path / cls.lower() / "run.h5") as f:
+        assert run_info(f)["status"] == "complete"
