@@ -129,7 +129,8 @@ def test_sigkill_loses_at_most_the_last_second(fmu_dir, tmp_path):
 
 
 def test_full_output_disk(fmu_dir, tmp_path):
-    """The run file may not grow past 600 kB (RLIMIT_FSIZE): as if the disk were full."""
+    """The run file may not grow past 600 kB (RLIMIT_FSIZE, `ulimit -f`): stopped before a
+    block fails to write, like a full disk, and reported as the file-size limit it is."""
     path = write(PARKED, tmp_path / "full.yaml", duration=120.0)
 
     def limit():
@@ -139,11 +140,12 @@ def test_full_output_disk(fmu_dir, tmp_path):
     proc = cli(["run", str(path), "--out", str(tmp_path / "out")], tmp_path, preexec_fn=limit)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 1
-    assert "full: failed: output: no space left" in err and len(err.strip().splitlines()) == 1
+    assert "full: failed: output: the file-size limit (ulimit -f: 600 kB) is reached" in err
+    assert "the disk is not full" in err and len(err.strip().splitlines()) == 1
     run = tmp_path / "out" / "full"
     assert summary_of(run)["status"] == "failed"
     with open_run(run / "run.h5") as f:  # everything written before the fault reads back
-        assert run_info(f)["status"] == "failed" and "no space left" in run_info(f)["error"]
+        assert run_info(f)["status"] == "failed" and "file-size limit" in run_info(f)["error"]
         t = f["traces/time"][:]
         assert t.size > 2000 and np.all(np.diff(t) > 0)
         assert f["traces/Phantom.icp"].shape == t.shape

@@ -53,7 +53,7 @@ def test_icpwb_run_exits_1_not_130_for_a_controllers_keyboard_interrupt(fmu_dir,
 
 @pytest.mark.parametrize("cls, why", [
     ("PlainSummary", "summary() returned Opaque, not a dict; controller.value is Opaque"),
-                                      ("PlainBlocks", "controller.state is Opaque")])
+    ("PlainBlocks", "controller.state is Opaque")])
 def test_a_summary_that_is_no_json_leaves_a_finished_run_complete(fmu_dir, tmp_path, cls, why):
     s = run_scenario(scenario(three_fmu(cls), tmp_path, name=cls.lower(), duration=0.5), tmp_path)
     assert s["status"] == "complete"

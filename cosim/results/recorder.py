@@ -179,6 +179,18 @@ def room_left(path: Path) -> float:
     return float(free)
 
 
+def _no_room(path: Path, left: float, need: float) -> str:
+    """Why the next block does not fit, in words: the file-size limit (ulimit -f) when that
+    is what binds, else a full disk."""
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY and left < shutil.disk_usage(path.parent).free:
+        return (f"output: the file-size limit (ulimit -f: {limit / 1e3:.0f} kB) is reached for {path} "
+                f"({left / 1e3:.0f} kB left under it, {need / 1e3:.0f} kB needed for the next block); "
+                f"the disk is not full")
+    return (f"output: no space left for {path} ({left / 1e3:.0f} kB free, {need / 1e3:.0f} kB needed "
+            f"for the next block)")
+
+
 # Streams are compressed (scenario output.compress) with HDF5's shuffle + deflate (level 1),
 # off by default: about 160 ns per sample on top of the master's own cost. Both filters are in
 # every HDF5 library, so any reader (h5py, netCDF, MATLAB, h5netcdf) opens the file.
@@ -482,8 +494,7 @@ class Recorder:
         failed write well, so a full disk is detected before it happens."""
         left = room_left(self.path)
         if left < 2 * nbytes + MARGIN_BYTES:
-            raise OutputError(f"output: no space left for {self.path} ({left / 1e3:.0f} kB free, "
-                              f"{(2 * nbytes + MARGIN_BYTES) / 1e3:.0f} kB needed for the next block)", clean=True)
+            raise OutputError(_no_room(self.path, left, 2 * nbytes + MARGIN_BYTES), clean=True)
 
     def flush(self) -> None:
         for s in self.streams.values():
