@@ -65,3 +65,23 @@ def test_a_summary_that_is_no_json_leaves_a_finished_run_complete(fmu_dir, tmp_p
         assert on_disk["controller"]["gain"] == 2.0  # the rest of the summary is kept
     with open_run(tmp_path / cls.lower() / "run.h5") as f:
         assert run_info(f)["status"] == "complete"
+
+
+# --- batches -------------------------------------------------------------------------------
+def test_the_batch_table_shows_the_time_a_crashed_run_reached(tmp_path):
+    from fault_fmus import build_faulty_fmu, write_scenario
+
+    fmu = build_faulty_fmu(tmp_path / "fmu")
+    paths = [write_scenario(tmp_path / "ab.yaml", fmu, "abort", fault_time=0.5),
+             write_scenario(tmp_path / "ok.yaml", fmu, duration=1.0)]
+    proc = icpwb(["batch", *map(str, paths), "--out", str(tmp_path / "out")], tmp_path)
+    assert proc.returncode == 1
+    rows = {line.split()[0]: line.split() for line in proc.stdout.splitlines() if line.split()}
+    assert rows["ab"][1] == "failed" and float(rows["ab"][2]) == 0.5  # not 0.0
+    assert rows["ok"][1] == "complete" and float(rows["ok"][2]) == 1.0
+    s = json.loads((tmp_path / "out" / "ab" / "summary.json").read_text())
+    assert s["sim_time_s"] == pytest.approx(0.5) and s["error"].endswith("in doStep at t=0.50 s")
+    # the file holds what was flushed before the crash, no more
+    with open_run(tmp_path / "out" / "ab" / "run.h5") as f:
+        t = f["traces/time"][:]
+    assert s.get("recorded_time_s", s["sim_time_s"]) == (float(t[-1]) if t.size else 0.0)

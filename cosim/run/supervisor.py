@@ -421,6 +421,16 @@ def _supervisor_block(end: _Ending, names: list[str], limits: Limits, marked: st
     }
 
 
+def _reached(blocks: dict, hb) -> dict:
+    """The blocks with sim_time_s the time the run reached (its heartbeat), when that is
+    beyond what its file holds (a child dies with up to a second unflushed); the file's
+    own last time is then recorded_time_s."""
+    reached, recorded = float(hb[HB_TIME]), blocks.get("sim_time_s")
+    if math.isfinite(reached) and reached > (recorded or 0.0):
+        blocks = {**blocks, "sim_time_s": reached, "recorded_time_s": recorded or 0.0}
+    return blocks
+
+
 def _record_dead_run(loaded, run_dir: Path, end: _Ending, limits: Limits, wall: float,
                      env: dict | None) -> dict:
     """The record of a child that gave no result: its file marked, summary.json written
@@ -434,7 +444,8 @@ def _record_dead_run(loaded, run_dir: Path, end: _Ending, limits: Limits, wall: 
     status, error = _dead_run(end, names, limits)
     marked, blocks = _post_mortem(loaded, h5, status, error, wall, env) if h5.exists() else \
         ("no run file", {})
-    summary = run_summary(loaded, status, error, h5 if h5.exists() else None, wall, blocks)
+    summary = run_summary(loaded, status, error, h5 if h5.exists() else None, wall,
+                          _reached(blocks, end.hb))
     summary["supervisor"] = _supervisor_block(end, names, limits, marked)
     return write_summary(summary_path, summary)
 
