@@ -147,7 +147,8 @@ def test_a_crashing_fmu_fails_the_run_and_keeps_the_flushed_data(faulty_fmu, tmp
     assert info["status"] == "failed" and info["error"] == error and info["ended_by"] == "supervisor"
     assert run_status(run / "run.h5") == "failed"
     t = traces(run)
-    assert t["time"].size == 1000 and summary["sim_time_s"] == pytest.approx(0.999)
+    assert t["time"].size == 1000 and summary["recorded_time_s"] == pytest.approx(0.999)
+    assert summary["sim_time_s"] == pytest.approx(1.5)  # the time it reached, as the batch table shows
     assert np.allclose(t["Good.y"], t["time"], atol=1e-9) and np.all(np.isfinite(t["Crashy.y"]))
 
 
