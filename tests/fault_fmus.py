@@ -28,7 +28,8 @@ C_SOURCE = TESTS / "third_party" / "faulty_step.c"
 MODEL = "FaultyStep"
 GUID = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, "icp-workbench/tests/FaultyStep")) + "}"
 
-FAULTS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "spin": 4, "exit": 5}
+FAULTS = {"none": 0, "segfault": 1, "abort": 2, "hang": 3, "spin": 4, "exit": 5, "getreal": 6,
+          "thread": 7, "closefds": 8}
 
 MODEL_DESCRIPTION = f"""\
 <?xml version="1.0" encoding="UTF-8"?>
@@ -44,7 +45,7 @@ MODEL_DESCRIPTION = f"""\
       <Real start="1e30"/></ScalarVariable>
     <!-- 2 --><ScalarVariable name="fault_kind" valueReference="1" causality="parameter"
         variability="fixed" initial="exact"
-        description="0 none, 1 segfault, 2 abort, 3 hang (sleeping), 4 spin, 5 exit(3)">
+        description="0 none, 1 segfault, 2 abort, 3 hang (sleeping), 4 spin, 5 exit(3), 6 getReal fails, 7 a lingering thread, 8 closes fds 3..1023">
       <Real start="0"/></ScalarVariable>
     <!-- 3 --><ScalarVariable name="u" valueReference="2" causality="input"
         variability="continuous" description="integrand">
@@ -70,7 +71,7 @@ def build_faulty_fmu(work: Path, extra_files: dict[str, str] | None = None) -> P
     assert (headers / "fmi2Functions.h").is_file(), f"no FMI 2.0 headers in {headers}"
     work.mkdir(parents=True, exist_ok=True)
     so = work / f"{MODEL}.so"
-    res = subprocess.run([gcc, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Werror",
+    res = subprocess.run([gcc, "-shared", "-fPIC", "-pthread", "-O2", "-std=c99", "-Wall", "-Werror",
                           f"-I{headers}", f'-DFAULTY_STEP_GUID="{GUID}"',
                           str(C_SOURCE), "-o", str(so)],
                          check=False, capture_output=True, text=True, timeout=60)

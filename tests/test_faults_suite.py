@@ -85,3 +85,32 @@ def test_the_batch_table_shows_the_time_a_crashed_run_reached(tmp_path):
     with open_run(tmp_path / "out" / "ab" / "run.h5") as f:
         t = f["traces/time"][:]
     assert s.get("recorded_time_s", s["sim_time_s"]) == (float(t[-1]) if t.size else 0.0)
+
+
+# --- FMUs ----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory) -> Path:
+    from fault_fmus import build_faulty_fmu
+
+    return build_faulty_fmu(tmp_path_factory.mktemp("faulty"))
+
+
+def faulty_run(fmu: Path, tmp_path: Path, kind: str, loop: str = "python", cli: bool = False, **kw):
+    from fault_fmus import write_scenario
+
+    path = write_scenario(tmp_path / f"{kind}_{loop}.yaml", fmu, kind, plant_extra=f"master: {loop}", **kw)
+    if cli:
+        return icpwb(["run", str(path), "--out", str(tmp_path / "out")], tmp_path)
+    from icpwb.cosim.config.scenario import load_scenario
+
+    return run_scenario(load_scenario(path), tmp_path / "out")
+
+
+@pytest.mark.parametrize("loop", ["python", "compiled"])
+def test_a_failed_get_real_names_the_fmu_the_time_and_what_it_logged(faulty, tmp_path, loop):
+    with pytest.raises(RunFailed) as info:
+        faulty_run(faulty, tmp_path, "getreal", loop, fault_time=0.5, duration=1.0)
+    assert str(info.value) == (f"getreal_{loop}: failed: Crashy: getReal failed: [ERROR] getReal: the outputs "
+                               f"are lost (in the communication step from t=0.499 s)")
+    with open_run(tmp_path / "out" / f"getreal_{loop}" / "run.h5") as f:
+        assert run_info(f)["status"] == "failed"

@@ -505,6 +505,8 @@ class Master:
                 return FMUStepError(f"{src} is {vals[bad[0]]} at t={t:.6g} s (produced by "
                                     f"{split_channel(src)[0]}, fed to {w.unit.name}); "
                                     f"{w.unit.name} then failed: {exc}")
+        if " t=" not in str(exc):  # a failed get or set: say when (doStep failures do)
+            return FMUStepError(f"{exc} (in the communication step from t={t:.6g} s)")
         return exc
 
     def close(self) -> None:
