@@ -114,3 +114,19 @@ def test_a_failed_get_real_names_the_fmu_the_time_and_what_it_logged(faulty, tmp
                                f"are lost (in the communication step from t=0.499 s)")
     with open_run(tmp_path / "out" / f"getreal_{loop}" / "run.h5") as f:
         assert run_info(f)["status"] == "failed"
+
+
+@pytest.mark.parametrize("loop", ["python", "compiled"])
+def test_an_fmu_leaving_a_thread_running_neither_crashes_the_run_nor_goes_unnamed(faulty, tmp_path, loop):
+    """Unloading the library would crash the process in the thread (SIGSEGV while
+    finishing, naming nothing): the library stays loaded, the run completes, and the
+    warning names the FMUs freed with the thread still running."""
+    proc = faulty_run(faulty, tmp_path, "thread", loop, cli=True, fault_time=0.5, duration=1.0)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "out" / f"thread_{loop}" / "summary.json").read_text())
+    assert s["status"] == "complete" and s["sim_time_s"] == pytest.approx(1.0)
+    lingering = [w for w in s["warnings"] if "thread(s) not started by the workbench" in w]
+    # both are freed while Crashy's thread runs (which FMU started it cannot be told)
+    assert {w.split(":")[0] for w in lingering} == {"Good", "Crashy"}
+    with open_run(tmp_path / "out" / f"thread_{loop}" / "run.h5") as f:
+        assert run_info(f)["status"] == "complete" and f["traces/time"].shape == (1001,)

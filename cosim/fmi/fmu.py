@@ -169,6 +169,27 @@ def var_infos(md) -> dict[str, VarInfo]:
     return out
 
 
+_LINGERING: list[str] = []
+
+
+def native_threads() -> int:
+    """Threads of this process that Python did not start (numpy's BLAS pool, an FMU's)."""
+    import os
+    import threading
+
+    try:
+        return len(os.listdir("/proc/self/task")) - threading.active_count()
+    except OSError:  # no procfs: nothing can be told
+        return 0
+
+
+def lingering_threads() -> list[str]:
+    """The messages of FMUs freed with threads still running since the last call."""
+    out = list(_LINGERING)
+    _LINGERING.clear()
+    return out
+
+
 class FMUBase:
     """What every kind of FMU instance shares: its variables, units and messages."""
 
@@ -201,17 +222,29 @@ class FMUBase:
         """The FMU unzipped into a fresh temporary folder by fmpy, after its archive
         passed the size limits (check_archive: a one-line FMUError naming the limit)."""
         checked_archive(path)
+        self._native0 = native_threads()
         return extract(str(path))
 
     def _free(self, fmu) -> None:
         """Terminate and free the instance (a failing terminate is no reason to leak), then
-        drop its log route and its unzipped folder."""
+        drop its log route and its unzipped folder. The library is unloaded unless the
+        process has more native threads than before the FMU was loaded: a thread an FMU
+        left running would crash the process running the unloaded code, so the library
+        stays mapped until the process ends and `lingering_threads()` says so."""
         try:
             fmu.terminate()
         except Exception:
             pass
         try:
-            fmu.freeInstance()
+            free_instance = getattr(fmu, "fmi2FreeInstance", None) or getattr(fmu, "fmi3FreeInstance")
+            free_instance(fmu.component)
+            extra = native_threads() - getattr(self, "_native0", native_threads())
+            if extra > 0:
+                _LINGERING.append(f"{self.name}: {extra} thread(s) not started by the workbench (an "
+                                  f"FMU's) still run after its fmiFreeInstance; its library stays "
+                                  f"loaded until the run process ends")
+            else:
+                fmu.freeLibrary()
         finally:
             self.log.release()
             shutil.rmtree(self._unzipped, ignore_errors=True)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from icpwb.cosim.fmi.fmu import FMUError
+from icpwb.cosim.fmi.fmu import FMUError, lingering_threads
 from icpwb.errors import RunFailed  # noqa: F401 (callers import it from here)
 from icpwb.cosim.step.master import HB_OTHER, HB_PHASE, HB_WHAT, Interrupted, Master, StopFlag
 from icpwb.cosim.step.stepper import HB_CONTROLLER, HB_TIME
@@ -261,6 +261,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
     if master is not None:
         warnings += [f"units not checked (an end declares none): {c}" for c in master.unchecked_units]
         warnings += list(master.interface_warnings)
+        warnings += lingering_threads()
         if master.unit_conversions:
             summary["unit_conversions"] = list(master.unit_conversions)
     if warnings:
