@@ -130,3 +130,23 @@ def test_an_fmu_leaving_a_thread_running_neither_crashes_the_run_nor_goes_unname
     assert {w.split(":")[0] for w in lingering} == {"Good", "Crashy"}
     with open_run(tmp_path / "out" / f"thread_{loop}" / "run.h5") as f:
         assert run_info(f)["status"] == "complete" and f["traces/time"].shape == (1001,)
+
+
+@pytest.mark.parametrize("loop", ["python", "compiled"])
+def test_an_fmu_closing_every_descriptor_is_not_blamed_on_the_output_nor_leaves_the_file_running(
+        faulty, tmp_path, loop):
+    proc = faulty_run(faulty, tmp_path, "closefds", loop, cli=True, fault_time=0.5, duration=1.0)
+    assert proc.returncode == 1
+    err = proc.stderr.strip()
+    assert len(err.splitlines()) == 1
+    assert ("the run file's descriptor was closed by code in the run process (an FMU or the "
+            "controller closing descriptors it does not own)") in err and "Bad file descriptor" in err
+    assert "no space" not in err
+    run = tmp_path / "out" / f"closefds_{loop}"
+    s = json.loads((run / "summary.json").read_text())
+    assert s["status"] == "failed"
+    files = [p for p in run.glob("*.h5")] + [p for p in run.glob(".*.h5*")]
+    assert files
+    from icpwb.cosim.results.recorder import run_status
+
+    assert {run_status(p) for p in files} == {"failed"}  # never left `running`

@@ -233,7 +233,7 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
                 status, error = "failed", str(exc).splitlines()[0]
                 debug_traceback()
             except OutputError as exc:
-                status, error = "failed", str(exc)
+                status, error = "failed", _output_blame(str(exc), hb)
             except OSError as exc:
                 status, error = "failed", f"output: {exc.strerror or exc} ({h5_path})"
             except SystemExit as exc:  # a controller calling sys.exit must not end us quietly
@@ -280,6 +280,16 @@ def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
     if status != "complete":
         raise RunFailed(f"{sc.name}: {status}: {error}", status, summary)
     return summary
+
+
+def _output_blame(error: str, hb) -> str:
+    """An output error in words: a write failing with EBADF is no disk fault but a
+    descriptor the run file lost to code in the run process (an FMU or a controller
+    closing descriptors it does not own)."""
+    if "Bad file descriptor" not in error:
+        return error
+    return (f"the run file's descriptor was closed by code in the run process (an FMU or the "
+            f"controller closing descriptors it does not own), by t={hb[HB_TIME]:.6g} s; {error}")
 
 
 def _raised_by_code(exc: BaseException, flag: StopFlag, hb, master) -> str | None:

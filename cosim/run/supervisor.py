@@ -421,6 +421,18 @@ def _supervisor_block(end: _Ending, names: list[str], limits: Limits, marked: st
     }
 
 
+def _not_left_running(run_dir: Path, status: str, error: str | None) -> None:
+    """A run that ended without closing its file (its descriptor lost, say) must not
+    leave it `running`: it is marked in place, as a dead run's is."""
+    if status == "complete":  # the child said so: its file is its own record
+        return
+    h5 = run_dir / "run.h5"
+    for path in (recorder.setup_name(h5), h5):
+        if path.exists() and recorder.run_status(path) == "running":
+            mark_run_file(path, status, error)
+            return
+
+
 def _reached(blocks: dict, hb) -> dict:
     """The blocks with sim_time_s the time the run reached (its heartbeat), when that is
     beyond what its file holds (a child dies with up to a second unflushed); the file's
@@ -439,6 +451,7 @@ def _record_dead_run(loaded, run_dir: Path, end: _Ending, limits: Limits, wall: 
     h5, summary_path = run_dir / "run.h5", run_dir / "summary.json"
     written = _own_record(summary_path)
     if written is not None:
+        _not_left_running(run_dir, written["status"], written.get("error"))
         return written
     h5 = recorder.settle_setup_file(h5) or h5  # died during setup: never mark a finished run
     status, error = _dead_run(end, names, limits)
@@ -489,6 +502,7 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
             _call(progress, summary["sim_time_s"])
         return summary
     if kind == "failed":
+        _not_left_running(run_dir, end.outcome[2], (end.outcome[3] or {}).get("error"))
         raise RunFailed(*end.outcome[1:])
     summary = _record_dead_run(loaded, run_dir, end, limits, wall, env)
     if summary["status"] == "complete":
