@@ -150,3 +150,22 @@ def test_an_fmu_closing_every_descriptor_is_not_blamed_on_the_output_nor_leaves_
     from icpwb.cosim.results.recorder import run_status
 
     assert {run_status(p) for p in files} == {"failed"}  # never left `running`
+
+
+# --- FMU files -----------------------------------------------------------------------------
+@pytest.mark.parametrize("edit, index", [
+    (lambda x: x.replace('<Unknown index="1"/>', '<Unknown index="99"/>'), 99),
+    (lambda x: x.replace('<Unknown index="1"/>', '<Unknown index="1" dependencies="7"/>'), 1),
+])
+def test_fmu_check_names_a_structure_index_out_of_range(tmp_path, edit, index):
+    import c_fmus
+    from icpwb.cosim.fmi.check import check_fmu
+
+    fmu = c_fmus.build(c_fmus.STAIR, tmp_path, 2, ("cs",), name="Bad", xml_edit=edit)
+    problems, _ = check_fmu(fmu)
+    assert len(problems) == 1 and "list index" not in problems[0]
+    assert problems[0].startswith(f"invalid modelDescription.xml (ModelStructure: an Unknown (index {index}) "
+                                  f"refers to variable")
+    assert problems[0].endswith("but ModelVariables has 2)")
+    proc = icpwb(["fmu", "check", str(fmu)], tmp_path)
+    assert proc.returncode != 0 and "list index" not in proc.stderr + proc.stdout
