@@ -169,3 +169,33 @@ def test_fmu_check_names_a_structure_index_out_of_range(tmp_path, edit, index):
     assert problems[0].endswith("but ModelVariables has 2)")
     proc = icpwb(["fmu", "check", str(fmu)], tmp_path)
     assert proc.returncode != 0 and "list index" not in proc.stderr + proc.stdout
+
+
+# --- supervision ---------------------------------------------------------------------------
+@pytest.mark.parametrize("start_method", ["forkserver", "spawn"])
+def test_a_run_whose_supervisor_is_killed_stops_writing_and_closes_its_file(faulty, tmp_path, start_method):
+    import signal
+    import time
+
+    from fault_fmus import SUPERVISED, alive, kill_all, pids_in, start, wait_until, write_scenario
+    from icpwb.cosim.results.recorder import run_status
+
+    path = write_scenario(tmp_path / "orphan.yaml", faulty, "none", duration=50000.0)  # minutes of wall time
+    pidfile = tmp_path / "pids"
+    proc = start(["-c", SUPERVISED, str(path), str(tmp_path / "out"), "5"], tmp_path,
+                 FAULTY_FMU_PIDFILE=str(pidfile), ICPWB_SUPERVISOR_START=start_method)
+    h5 = tmp_path / "out" / "orphan" / "run.h5"
+    try:
+        assert wait_until(lambda: h5.exists() and len(set(pids_in(pidfile))) == 1, 60)
+        (child,) = set(pids_in(pidfile))
+        time.sleep(1.5)  # stepping, a block or more written
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=10)
+        assert wait_until(lambda: not alive(child), 5), "the run outlived its supervisor"
+        size = h5.stat().st_size
+        time.sleep(1.2)
+        assert h5.stat().st_size == size  # it stopped writing
+        assert run_status(h5) == "interrupted"  # closed by the run itself, not left running
+    finally:
+        proc.kill()
+        kill_all(pids_in(pidfile))

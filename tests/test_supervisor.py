@@ -289,7 +289,7 @@ def test_a_forwarded_signal_stops_a_healthy_run_cleanly(faulty_fmu, tmp_path, si
 
 
 def test_the_run_dies_with_its_supervisor(faulty_fmu, tmp_path, start_method):
-    """SIGKILL to the supervisor (no chance to clean up): the kernel kills the child."""
+    """SIGKILL to the supervisor (no chance to clean up): the child stops, a hung one is ended."""
     path = write_scenario(tmp_path / "orphan.yaml", faulty_fmu, "hang", fault_time=0.5)
     pidfile, hang = tmp_path / "pids", tmp_path / "hanging"
     proc = start(["-c", SUPERVISED, str(path), str(tmp_path / "out"), "5"], tmp_path,

@@ -14,8 +14,10 @@ path:
   nanny workers may not have multiprocessing children) and where there is no forkserver.
 
 ICPWB_SUPERVISOR_START=forkserver|subprocess forces one. The child leads its own session
-(a terminal's Ctrl-C reaches the parent only), the kernel SIGKILLs it when its parent
-dies (PR_SET_PDEATHSIG), and it ends with os._exit (FMU libraries may crash on unload).
+(a terminal's Ctrl-C reaches the parent only), the kernel sends it SIGTERM when its
+parent dies (PR_SET_PDEATHSIG: the run stops and closes its file; `_orphan_watch` ends a
+child that could not within ORPHAN_GRACE_S), and it ends with os._exit (FMU libraries
+may crash on unload).
 """
 from __future__ import annotations
 
@@ -371,9 +373,14 @@ def _forked_entry(link: int, heartbeat: int) -> None:
     _child(conn.recv(), conn, heartbeat, os.getppid())
 
 
+ORPHAN_GRACE_S = 2.0  # a run whose supervisor died stops cleanly within this, or is ended
+
+
 def _detach(parent_pid: int) -> None:
-    """Own session (a terminal's Ctrl-C reaches the parent only), and SIGKILL when the
-    parent goes away (the one that started us, or the forkserver, which exits with it)."""
+    """Own session (a terminal's Ctrl-C reaches the parent only), and SIGTERM when the
+    parent goes away (the one that started us, or the forkserver, which exits with it):
+    the run stops at once and closes its file as a SIGTERM'd run does. A run that cannot
+    stop (an FMU call that never returns) is ended ORPHAN_GRACE_S later by `_orphan_watch`."""
     try:
         os.setsid()
     except OSError:  # already a session leader (the interpreter launcher does it)
@@ -382,11 +389,27 @@ def _detach(parent_pid: int) -> None:
         try:
             libc = ctypes.CDLL(None, use_errno=True)
             PR_SET_PDEATHSIG = 1
-            libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0)
+            libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
         except (OSError, AttributeError):
             pass
     if os.getppid() != parent_pid:  # the parent died before we could ask
         os._exit(EXIT_INTERRUPTED)
+    _orphan_watch(parent_pid)
+
+
+def _orphan_watch(parent_pid: int, grace_s: float = ORPHAN_GRACE_S) -> None:
+    """A daemon thread that ends this process grace_s after its parent is gone (the
+    SIGTERM of the parent's death asks the run to stop first; ctypes releases the GIL,
+    so this runs while an FMU call hangs)."""
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.05)
+        if not sys.platform.startswith("linux"):  # no death signal there: ask as it would
+            os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(grace_s)
+        os._exit(EXIT_INTERRUPTED)
+
+    threading.Thread(target=watch, name="icpwb-orphan-watch", daemon=True).start()
 
 
 def _child(where: dict, link: Connection, heartbeat_fd: int, parent_pid: int) -> None:

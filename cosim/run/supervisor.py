@@ -22,8 +22,9 @@ controller, -2 anything else), the number of completed steps, the phase (0 setup
   that has not stopped within `grace_s` (5 s) is killed and recorded `interrupted`.
   What to do at each look at the heartbeat is decided by `decide`, a pure function.
 - No orphans: the child leads its own session (a terminal's Ctrl-C reaches the
-  supervisor only, which forwards it), the kernel SIGKILLs it when its parent dies
-  (PR_SET_PDEATHSIG), and its process group is killed when supervision ends.
+  supervisor only, which forwards it), the kernel sends it SIGTERM when its parent dies
+  (PR_SET_PDEATHSIG: the run stops and closes its file `interrupted`; one that cannot is
+  ended 2 s later), and its process group is killed when supervision ends.
 
 The child, its link and its heartbeat are `icpwb.cosim.run.process.Child` (forked from a
 forkserver with the workbench preloaded, or a fresh interpreter inside Dask's daemonic
