@@ -236,7 +236,10 @@ class FMUBase:
         except Exception:
             pass
         try:
-            free_instance = getattr(fmu, "fmi2FreeInstance", None) or getattr(fmu, "fmi3FreeInstance")
+            free_instance = getattr(fmu, "fmi2FreeInstance", None) or getattr(fmu, "fmi3FreeInstance", None)
+            if free_instance is None:  # not an fmpy FMI 2/3 object: its own way
+                fmu.freeInstance()
+                return
             free_instance(fmu.component)
             extra = native_threads() - getattr(self, "_native0", native_threads())
             if extra > 0:
