@@ -196,6 +196,9 @@ def test_a_run_whose_supervisor_is_killed_stops_writing_and_closes_its_file(faul
         time.sleep(1.2)
         assert h5.stat().st_size == size  # it stopped writing
         assert run_status(h5) == "interrupted"  # closed by the run itself, not left running
+        s = json.loads((h5.parent / "summary.json").read_text())
+        assert s["status"] == "interrupted"
+        assert s["error"] == "its supervisor died (SIGTERM from the kernel): stopped at once"
     finally:
         proc.kill()
         kill_all(pids_in(pidfile))

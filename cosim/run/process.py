@@ -374,6 +374,12 @@ def _forked_entry(link: int, heartbeat: int) -> None:
 
 
 ORPHAN_GRACE_S = 2.0  # a run whose supervisor died stops cleanly within this, or is ended
+_PARENT: int | None = None  # in a child: the process that started it
+
+
+def parent_gone() -> bool:
+    """In a supervised child: True once the process that started it has died."""
+    return _PARENT is not None and os.getppid() != _PARENT
 
 
 def _detach(parent_pid: int) -> None:
@@ -394,6 +400,8 @@ def _detach(parent_pid: int) -> None:
             pass
     if os.getppid() != parent_pid:  # the parent died before we could ask
         os._exit(EXIT_INTERRUPTED)
+    global _PARENT
+    _PARENT = parent_pid
     _orphan_watch(parent_pid)
 
 

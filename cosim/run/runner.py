@@ -34,6 +34,7 @@ from icpwb.cosim.plugins import (
 from icpwb.cosim.results.recorder import OutputError, Recorder, write_json_atomic
 from icpwb.cosim.config.scenario import Loaded, ScenarioError, parse_scenario
 from .preflight import Checked, import_controller_class, preflight
+from .process import parent_gone
 from .stopping import SignalTrap
 
 PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic",
@@ -177,6 +178,8 @@ class _Signals(SignalTrap):
         if signum == signal.SIGINT and self.flag.reason is not None:
             raise KeyboardInterrupt
         self.flag.reason = "interrupted by Ctrl-C" if signum == signal.SIGINT else "terminated by SIGTERM"
+        if signum == signal.SIGTERM and parent_gone():
+            self.flag.reason = "its supervisor died (SIGTERM from the kernel): stopped at once"
 
 
 def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
