@@ -147,7 +147,8 @@ def test_a_crashing_fmu_fails_the_run_and_keeps_the_flushed_data(faulty_fmu, tmp
     assert info["status"] == "failed" and info["error"] == error and info["ended_by"] == "supervisor"
     assert run_status(run / "run.h5") == "failed"
     t = traces(run)
-    assert t["time"].size == 1000 and summary["sim_time_s"] == pytest.approx(0.999)
+    assert t["time"].size == 1000 and summary["recorded_time_s"] == pytest.approx(0.999)
+    assert summary["sim_time_s"] == pytest.approx(1.5)  # the time it reached, as the batch table shows
     assert np.allclose(t["Good.y"], t["time"], atol=1e-9) and np.all(np.isfinite(t["Crashy.y"]))
 
 
@@ -288,7 +289,7 @@ def test_a_forwarded_signal_stops_a_healthy_run_cleanly(faulty_fmu, tmp_path, si
 
 
 def test_the_run_dies_with_its_supervisor(faulty_fmu, tmp_path, start_method):
-    """SIGKILL to the supervisor (no chance to clean up): the kernel kills the child."""
+    """SIGKILL to the supervisor (no chance to clean up): the child stops, a hung one is ended."""
     path = write_scenario(tmp_path / "orphan.yaml", faulty_fmu, "hang", fault_time=0.5)
     pidfile, hang = tmp_path / "pids", tmp_path / "hanging"
     proc = start(["-c", SUPERVISED, str(path), str(tmp_path / "out"), "5"], tmp_path,

@@ -22,8 +22,9 @@ controller, -2 anything else), the number of completed steps, the phase (0 setup
   that has not stopped within `grace_s` (5 s) is killed and recorded `interrupted`.
   What to do at each look at the heartbeat is decided by `decide`, a pure function.
 - No orphans: the child leads its own session (a terminal's Ctrl-C reaches the
-  supervisor only, which forwards it), the kernel SIGKILLs it when its parent dies
-  (PR_SET_PDEATHSIG), and its process group is killed when supervision ends.
+  supervisor only, which forwards it), the kernel sends it SIGTERM when its parent dies
+  (PR_SET_PDEATHSIG: the run stops and closes its file `interrupted`; one that cannot is
+  ended 2 s later), and its process group is killed when supervision ends.
 
 The child, its link and its heartbeat are `icpwb.cosim.run.process.Child` (forked from a
 forkserver with the workbench preloaded, or a fresh interpreter inside Dask's daemonic
@@ -421,6 +422,28 @@ def _supervisor_block(end: _Ending, names: list[str], limits: Limits, marked: st
     }
 
 
+def _not_left_running(run_dir: Path, status: str, error: str | None) -> None:
+    """A run that ended without closing its file (its descriptor lost, say) must not
+    leave it `running`: it is marked in place, as a dead run's is."""
+    if status == "complete":  # the child said so: its file is its own record
+        return
+    h5 = run_dir / "run.h5"
+    for path in (recorder.setup_name(h5), h5):
+        if path.exists() and recorder.run_status(path) == "running":
+            mark_run_file(path, status, error)
+            return
+
+
+def _reached(blocks: dict, hb) -> dict:
+    """The blocks with sim_time_s the time the run reached (its heartbeat), when that is
+    beyond what its file holds (a child dies with up to a second unflushed); the file's
+    own last time is then recorded_time_s."""
+    reached, recorded = float(hb[HB_TIME]), blocks.get("sim_time_s")
+    if math.isfinite(reached) and reached > (recorded or 0.0):
+        blocks = {**blocks, "sim_time_s": reached, "recorded_time_s": recorded or 0.0}
+    return blocks
+
+
 def _record_dead_run(loaded, run_dir: Path, end: _Ending, limits: Limits, wall: float,
                      env: dict | None) -> dict:
     """The record of a child that gave no result: its file marked, summary.json written
@@ -429,12 +452,14 @@ def _record_dead_run(loaded, run_dir: Path, end: _Ending, limits: Limits, wall: 
     h5, summary_path = run_dir / "run.h5", run_dir / "summary.json"
     written = _own_record(summary_path)
     if written is not None:
+        _not_left_running(run_dir, written["status"], written.get("error"))
         return written
     h5 = recorder.settle_setup_file(h5) or h5  # died during setup: never mark a finished run
     status, error = _dead_run(end, names, limits)
     marked, blocks = _post_mortem(loaded, h5, status, error, wall, env) if h5.exists() else \
         ("no run file", {})
-    summary = run_summary(loaded, status, error, h5 if h5.exists() else None, wall, blocks)
+    summary = run_summary(loaded, status, error, h5 if h5.exists() else None, wall,
+                          _reached(blocks, end.hb))
     summary["supervisor"] = _supervisor_block(end, names, limits, marked)
     return write_summary(summary_path, summary)
 
@@ -478,6 +503,7 @@ def run_supervised(loaded, out_dir: Path | None = None, progress=None,
             _call(progress, summary["sim_time_s"])
         return summary
     if kind == "failed":
+        _not_left_running(run_dir, end.outcome[2], (end.outcome[3] or {}).get("error"))
         raise RunFailed(*end.outcome[1:])
     summary = _record_dead_run(loaded, run_dir, end, limits, wall, env)
     if summary["status"] == "complete":
