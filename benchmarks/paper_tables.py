@@ -166,9 +166,9 @@ def costs(runs, summaries, seeds: int) -> str:
 
 def table3(cases, summaries) -> str:
     lines = ["| experiment | baseline p-p / mean [mmHg] | actuated p-p [mmHg] | amplification | "
-             "max mean increase | theta* (delay, magnitude) | capped iterations | lowest piston after 5 s | "
-             "learning / whole run (simulated) | wall |",
-             "|---|---|---|---|---|---|---:|---:|---|---:|"]
+             "AMP amplification | max mean increase (vs baseline / vs rest) | theta* (delay, magnitude) | "
+             "capped iterations | lowest piston after 5 s | learning / whole run (simulated) | wall |",
+             "|---|---|---|---|---|---|---|---:|---:|---|---:|"]
     for label, item in cases:
         s = summaries[item.name]
         icp, lb = s["icp"], s["learning"]
@@ -179,10 +179,12 @@ def table3(cases, summaries) -> str:
         label += f" (guard trips: {guard})" if guard else ""
         lines.append(f"| {label} | {icp['baseline_p2p_mmHg']:.2f} / {icp['baseline_mean_mmHg']:.2f} | "
                      f"{icp['actuated_p2p_mmHg']:.2f} | **{icp['amplification']:.3f}** | "
-                     f"{icp['max_mean_increase_pct']:.2f} % | {th['delay_s']:.3f} s, {th['magnitude_mm']:.3f} mm | "
+                     f"{icp['amplification_amp']:.3f} | {icp['max_mean_increase_pct']:.2f} % / "
+                     f"{icp['max_mean_increase_vs_rest_pct']:.2f} % | "
+                     f"{th['delay_s']:.3f} s, {th['magnitude_mm']:.3f} mm | "
                      f"{lb['unsettled_iterations']} | {low:.3f} mm | {lb['learning_time_s']:.0f} s / "
                      f"{s['sim_time_s']:.0f} s | {s['wall_time_s']:.1f} s |")
-    lines.append("| paper 60 / 90 BPM | 0.903 / 15.197, 0.991 / 14.668 | 1.704, 2.080 | 1.885, 2.099 | "
+    lines.append("| paper 60 / 90 BPM | 0.903 / 15.197, 0.991 / 14.668 | 1.704, 2.080 | 1.885, 2.099 | | "
                  "0.55 %, 1.28 % | 0.060 s, 1.066 mm; 0.069 s, 0.955 mm | | | under 2 min | |")
     return "\n".join(lines)
 
