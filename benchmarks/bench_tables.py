@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from paper_tables import replace_blocks, table2, table3, variant  # noqa: E402
+from paper_tables import emit, table2, table3, variant  # noqa: E402
 
 from icpwb.cosim.run.batch import RunItem, run_batch  # noqa: E402
 
@@ -42,11 +42,7 @@ def main() -> int:
         return 1
     summaries = {r.name: r.summary for r in results}
     tables = {"bench_table2": table2(t2, summaries), "bench_table3": table3(t3, summaries)}
-    for name, body in tables.items():
-        print(f"<!-- tables:{name} -->\n{body}\n")
-    if args.readme:
-        done = replace_blocks(args.readme, tables)
-        print(f"replaced in {args.readme}: {', '.join(done) or 'nothing'}", file=sys.stderr)
+    emit(tables, args.readme)
     return 0
 
 

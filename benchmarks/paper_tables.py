@@ -235,6 +235,15 @@ def replace_blocks(readme: Path, tables: dict[str, str]) -> list[str]:
     return done
 
 
+def emit(tables: dict[str, str], readme: Path | None) -> None:
+    """Print each table in its marker block; with `readme`, replace the blocks there too."""
+    for name, body in tables.items():
+        print(f"<!-- tables:{name} -->\n{body}\n")
+    if readme:
+        done = replace_blocks(readme, tables)
+        print(f"replaced in {readme}: {', '.join(done) or 'nothing'}", file=sys.stderr)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default="/tmp/icpwb-paper-tables", help="where the runs go")
@@ -278,11 +287,7 @@ def main() -> int:
         tables["switches"] = switches(sw, summaries)
     if fr:
         tables["forms"] = forms(fr, summaries)
-    for name, body in tables.items():
-        print(f"<!-- tables:{name} -->\n{body}\n")
-    if args.readme:
-        done = replace_blocks(args.readme, tables)
-        print(f"replaced in {args.readme}: {', '.join(done) or 'nothing'}", file=sys.stderr)
+    emit(tables, args.readme)
     return 0
 
 
