@@ -4,7 +4,7 @@
 
 Runs scenarios/modulation_90bpm.yaml (gp_ucb) and scenarios/safe_modulation_90bpm.yaml
 (safe_ucb) at each seed and prints, per run: iterations; the largest mean-ICP rise of an
-evaluated point (its counted beats' mean against the baseline mean, in %), and of any
+evaluated point (its counted beats' mean against the rest just before it, in %), and of any
 single beat while learning; how many points rose above 1 %; the first iteration whose
 amplification lies within 2.0 +- 0.1 and the best-J iteration; the final run's
 amplification and mean rise. `safe_ucb` comes from the package's entry points.
