@@ -21,6 +21,7 @@ from icpwb.cosim.config.names import ScenarioError
 from fmpy import simulate_fmu
 
 import c_fmus
+from wbtest_scenarios import one_fmu_plant
 from icpwb.cosim.config.scenario import load_scenario_text
 from icpwb.cosim.results.recorder import open_run, run_info
 from icpwb.cosim.run.runner import RunFailed, run_scenario
@@ -38,16 +39,7 @@ def fmus(tmp_path_factory):
 
 
 def scenario(fmu, name: str, duration: float, step: float, extra: str = "", loop: str = "python"):
-    text = textwrap.dedent(f"""\
-        name: {name}
-        duration: {duration}
-        plant:
-          communication_step: {step}
-          master: {loop}
-          fmus:
-            A: {{path: {fmu.name}{extra}}}
-        """)
-    return load_scenario_text(text, f"{name}.yaml", fmu.parent)
+    return one_fmu_plant(fmu, name, duration, step, loop, fmu_extra=extra)
 
 
 def traces(run_file, names):

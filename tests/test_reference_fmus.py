@@ -19,7 +19,6 @@ master's reading of the standard, not the tests' own reading of it.
 from __future__ import annotations
 
 import hashlib
-import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -27,10 +26,10 @@ import pytest
 from fmpy import simulate_fmu
 
 from icpwb.cosim.config.names import ScenarioError
-from icpwb.cosim.config.scenario import load_scenario_text
 from icpwb.cosim.fmi.check import check_fmu
 from icpwb.cosim.results.recorder import open_run, run_info
 from icpwb.cosim.run.runner import RunFailed, run_scenario
+from wbtest_scenarios import one_fmu_plant
 
 DATA = Path(__file__).parent / "data" / "reference_fmus"
 FEED3, FEED2 = DATA / "fmi3" / "Feedthrough.fmu", DATA / "fmi2" / "Feedthrough.fmu"
@@ -56,17 +55,8 @@ def scenario(fmu: Path, name: str, duration: float, step: float, loop: str, inpu
              parameters: dict | None = None):
     ins = ", ".join(f"A.{k}: {yaml_value(v)}" for k, v in (inputs or {}).items())
     pars = ", ".join(f"{k}: {yaml_value(v)}" for k, v in (parameters or {}).items())
-    text = textwrap.dedent(f"""\
-        name: {name}
-        duration: {duration}
-        plant:
-          communication_step: {step}
-          master: {loop}
-          fmus:
-            A: {{path: {fmu}, parameters: {{{pars}}}}}
-          inputs: {{{ins}}}
-        """)
-    return load_scenario_text(text, f"{name}.yaml", fmu.parent)
+    return one_fmu_plant(fmu, name, duration, step, loop, fmu_extra=f", parameters: {{{pars}}}",
+                         plant_extra=f"inputs: {{{ins}}}")
 
 
 def test_the_committed_fmus_are_the_ones_the_build_script_recorded():

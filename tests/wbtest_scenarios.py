@@ -64,6 +64,22 @@ def write(template: str, path: Path, **kw) -> Path:
     return path
 
 
+def one_fmu_plant(fmu: Path, name: str, duration: float, step: float, loop: str = "python",
+                  fmu_extra: str = "", plant_extra: str = "") -> Loaded:
+    """A plant of one FMU named A and no controller; `fmu_extra` goes inside A's mapping
+    (", parameters: {...}"), `plant_extra` is one more line under `plant:`."""
+    text = textwrap.dedent(f"""\
+        name: {name}
+        duration: {duration}
+        plant:
+          communication_step: {step}
+          master: {loop}
+          fmus:
+            A: {{path: {fmu.name}{fmu_extra}}}
+        """) + (f"  {plant_extra}\n" if plant_extra else "")
+    return load_scenario_text(text, f"{name}.yaml", fmu.parent)
+
+
 def si_plant(fmu: Path, name: str, extra: str = "", duration: float = 2.0, controller: str = "none",
              position: float = 0.63, seed: int = 1) -> Loaded:
     """The tests' SI phantom (tests/c_fmus.py SI_PHANTOM, `extra`: more of its FMU entry,
