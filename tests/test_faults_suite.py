@@ -132,6 +132,19 @@ def test_an_fmu_leaving_a_thread_running_neither_crashes_the_run_nor_goes_unname
         assert run_info(f)["status"] == "complete" and f["traces/time"].shape == (1001,)
 
 
+def test_blas_pools_a_fit_starts_after_the_fork_are_not_counted_as_an_fmus_threads(fmu_dir, tmp_path):
+    """A supervised learning run: BLAS starts its thread pools in the forked run process
+    at the GP's first fit, long after the FMUs loaded; no FMU is said to leave threads."""
+    from icpwb.cosim.config.scenario import SCENARIO_DIR
+
+    proc = icpwb(["run", str(SCENARIO_DIR / "modulation_90bpm.yaml"), "--duration", "100",
+                  "--out", str(tmp_path / "out")], tmp_path, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads((tmp_path / "out" / "modulation_90bpm" / "summary.json").read_text())
+    assert s["learning"]["iterations"] > 5  # GP fits ran (after the 5 random points)
+    assert [w for w in s.get("warnings", []) if "thread(s)" in w] == []
+
+
 @pytest.mark.parametrize("loop", ["python", "compiled"])
 def test_an_fmu_closing_every_descriptor_is_not_blamed_on_the_output_nor_leaves_the_file_running(
         faulty, tmp_path, loop):

@@ -170,6 +170,24 @@ def var_infos(md) -> dict[str, VarInfo]:
 
 
 _LINGERING: list[str] = []
+_POOLS_STARTED: set[int] = set()  # the pids whose BLAS pools are running
+
+
+def start_blas_pools() -> None:
+    """Start numpy's and (when loaded) scipy's BLAS thread pools in this process, once.
+    After a fork they start only at the first large product, which in a run comes after
+    the FMUs load (the GP's first fit): counted against an FMU's baseline they would read
+    as threads the FMU left running."""
+    import os
+    import sys
+
+    if os.getpid() in _POOLS_STARTED:
+        return
+    _POOLS_STARTED.add(os.getpid())
+    a = np.ones((256, 256))  # above the size at which OpenBLAS uses its threads
+    a @ a
+    if "scipy.linalg" in sys.modules:  # scipy's own BLAS; never imported only for this
+        sys.modules["scipy.linalg"].blas.dgemm(1.0, a, a)
 
 
 def native_threads() -> int:
@@ -222,6 +240,7 @@ class FMUBase:
         """The FMU unzipped into a fresh temporary folder by fmpy, after its archive
         passed the size limits (check_archive: a one-line FMUError naming the limit)."""
         checked_archive(path)
+        start_blas_pools()
         self._native0 = native_threads()
         return extract(str(path))
 
