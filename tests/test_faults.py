@@ -108,12 +108,43 @@ def test_ctrl_c_and_sigterm(fmu_dir, tmp_path, sig, status, code):
         assert n > 3000 and np.all(np.diff(f["traces/time"][:]) > 0)
 
 
+def process_tree(pid: int) -> list[int]:
+    """`pid` and every process below it (from /proc): the CLI, the forkserver, the run."""
+    parents: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except (OSError, ValueError):
+            continue  # not a process, or gone
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        parents.setdefault(ppid, []).append(int(entry.name))
+    tree, todo = [], [pid]
+    while todo:
+        tree.append(todo.pop())
+        todo += parents.get(tree[-1], [])
+    return tree
+
+
+def kill_tree(pid: int) -> None:
+    """SIGKILL a process tree as a power cut would: all frozen first, so that no process sees
+    another die (a run whose supervisor dies closes its file `interrupted`, by design)."""
+    tree = process_tree(pid)
+    for p in tree:
+        os.kill(p, signal.SIGSTOP)
+    for p in tree:
+        os.kill(p, signal.SIGKILL)
+
+
 def test_sigkill_loses_at_most_the_last_second(fmu_dir, tmp_path):
+    """The run's writer SIGKILLed (its supervisor too): the file keeps all but the last block."""
     path = write(PACED, tmp_path / "killed.yaml", duration=600.0)
     proc = cli(["run", str(path), "--out", str(tmp_path / "out")], tmp_path)
     h5 = tmp_path / "out" / "killed" / "run.h5"
     wait_for_samples(h5, 5000)
-    proc.send_signal(signal.SIGKILL)
+    assert len(process_tree(proc.pid)) >= 2  # the run steps in a child of the CLI
+    kill_tree(proc.pid)
     proc.wait(timeout=30)
     time.sleep(0.2)
     # What the reader saw last before the kill is at most one flush block (1 s) behind.
