@@ -333,9 +333,12 @@ class FMUBase:
         """Which getter/setter carries variable v (outputs of one key are contiguous)."""
         return "Real" if v.kind == REAL and v.type in ("Real", "Float64") else v.type
 
-    def port(self, names: list[str], values: np.ndarray | None = None, prep=None):
+    def port(self, names: list[str], values: np.ndarray | None = None, prep=None,
+             typed: np.ndarray | None = None):
         """A port over `names` (grouped by port_key, Reals first); `values` (float64)
-        aliases the caller's memory. Plain Real FMI 2 ports are the fast RealPort."""
+        aliases the caller's memory, `typed` (uint64 cells parallel to `values`, the
+        master's xbus) holds the FMI buffers of 64-bit integer ports. Plain Real FMI 2
+        ports are the fast RealPort."""
         if values is None:
             values = np.zeros(max(len(names), 1))
         specs = self.port_specs()
@@ -350,7 +353,8 @@ class FMUBase:
             if keys[start] in keys[:start]:
                 raise ValueError(f"port variables of {keys[start]} are not contiguous: {names}")
             ports.append(TypedPort(self, specs[keys[start]], [self.var(n).vr for n in names[start:end]],
-                                   values[start:end], names[start:end]))
+                                   values[start:end], names[start:end],
+                                   None if typed is None else typed[start:end]))
             start = end
         if len(ports) == 1 and prep is None and type(self).port is FMUBase.port:
             return ports[0]  # one call: no group around it

@@ -356,8 +356,9 @@ class MEInstance(FMUBase):
                 self._specs = FMI3Common.port_specs(self)
         return self._specs
 
-    def port(self, names: list[str], values: np.ndarray | None = None, prep=None):
-        group = super().port(names, values, prep)
+    def port(self, names: list[str], values: np.ndarray | None = None, prep=None,
+             typed: np.ndarray | None = None):
+        group = super().port(names, values, prep, typed)
         if not hasattr(group, "ports"):
             return group
         # Discrete inputs may change only in event mode: defer them to do_step.
@@ -608,22 +609,22 @@ class _Deferred:
     def __init__(self, port, me: MEInstance):
         self.port, self.me, self.n = port, me, port.n
         self.values = port.values
-        self.last = np.full(port.n, np.nan)
+        self.last: np.ndarray | None = None  # the FMI buffer last set (exact for 64-bit values)
 
     def get(self):
         return self.port.get()
 
     def set(self) -> None:
+        self.port.stage()
         if self.me._mode in ("init", "event"):
-            self.port.set()
-            self.last[:] = self.values
-        elif not np.array_equal(self.values, self.last):
+            self.flush()
+        elif self.last is None or not np.array_equal(self.port.typed, self.last):
             if self not in self.me._pending:
                 self.me._pending.append(self)
 
     def flush(self) -> None:
-        self.port.set()
-        self.last[:] = self.values
+        self.port.push()
+        self.last = self.port.typed.copy()
 
     def raw_calls(self, inputs: bool):
         raise Unsupported(f"{self.me.name}: discrete inputs of a Model Exchange FMU (they change "

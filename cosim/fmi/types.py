@@ -2,10 +2,21 @@
 
 The bus is one float64 array. Every scalar type an FMU exchanges is carried there as a
 float64: Real (FMI 2) / Float64 / Float32, Integer (FMI 2) / Int8..UInt64, Boolean (0 or
-1) and Enumeration (the item's value). Integers are carried exactly up to 2**53; an
-Int64 or UInt64 value beyond that, which a float64 cannot hold, is refused in one line
-naming the variable (`first_inexact`: an output when it is read, a value a scenario sets
-on the bus when it is checked), never rounded; parameters are set with their exact value.
+1) and Enumeration (the item's value). A float64 holds every integer up to 2**53.
+
+64-bit integers (Int64, UInt64 and FMI 3 Enumerations, whose FMI buffers are int64 or
+uint64: `wide`) are carried exactly at any value of their type by a side path: beside
+the bus lies `xbus`, one raw 8-byte cell per bus slot. A 64-bit output port's FMI buffer
+is its slice of xbus (the FMI get writes the exact value there; the bus slot gets its
+nearest float64); a 64-bit constant input holds its exact value in its cell; a 64-bit
+input fed by a 64-bit output of the same type without a transformation, or by a
+constant, copies the 8 bytes from the source's cell (`TypedPort.carry_exact`), and a
+64-bit output is recorded from its cell (an int64 / uint64 HDF5 dataset). Where such a
+value must be read as a float64 (a controller measurement, a Real input, a limit, a
+connection with a transformation, a converted role channel), the output is checked
+when it is read: a value beyond 2**53 is refused in one line naming the variable and
+what needs the float (`TypedPort.inexact`), never rounded. A signal table is floats:
+its samples for a 64-bit input are whole numbers up to 2**53 (`check_value`).
 String, Binary and Clock variables and arrays are not on the bus (Strings can be set as
 parameters).
 
@@ -52,6 +63,7 @@ RANGE = {"Integer": (-2**31, 2**31 - 1), "Int8": (-2**7, 2**7 - 1), "UInt8": (0,
 
 _ROUND_FN = {"nearest": np.rint, "floor": np.floor, "ceil": np.ceil, "truncate": np.trunc}
 
+_WIDE = {"Int64": "i8", "UInt64": "u8"}
 EXACT = 2**53  # a float64 holds every integer of magnitude up to this, and not all beyond
 
 
@@ -79,16 +91,27 @@ def converted(x: np.ndarray, scale, shift, names, what: str) -> np.ndarray:
                    f"overflow or invalid value)")
 
 
-def first_inexact(typed: np.ndarray) -> int | None:
+def first_inexact(typed: np.ndarray, checked: np.ndarray | None = None) -> int | None:
     """The index of the first Int64/UInt64 value a float64 cannot hold exactly (None:
-    every value fits)."""
-    if typed.dtype.kind == "u":
+    every value fits); `checked` (a boolean mask): only those entries are looked at."""
+    if typed.dtype.kind == "u" and typed.dtype.itemsize == 8:
         bad = typed > EXACT
     elif typed.dtype.kind == "i" and typed.dtype.itemsize == 8:
         bad = (typed > EXACT) | (typed < -EXACT)
     else:
         return None
+    if checked is not None:
+        bad &= checked
     return int(np.argmax(bad)) if bad.any() else None
+
+
+def wide(v) -> str | None:
+    """The numpy dtype ("i8" or "u8") of a variable whose FMI buffer is a 64-bit integer
+    (Int64, UInt64, an FMI 3 Enumeration), carried exactly by the side path; None for
+    every other type (a float64 holds all its values)."""
+    if v.type == "Enumeration":
+        return "i8" if getattr(v, "fmi3", False) else None
+    return _WIDE.get(v.type)
 
 
 def kind(fmi_type: str) -> str:
@@ -172,16 +195,6 @@ def check_value(v, value) -> tuple[str, object] | str:
     return REAL, float(value)
 
 
-def bus_value(checked: tuple[str, object]) -> float:
-    """The float64 a checked value takes on the bus; a ValueError for an integer beyond
-    2**53, which it cannot hold exactly."""
-    value = checked[1]
-    if checked[0] in (INTEGER, ENUMERATION) and abs(int(value)) > EXACT:
-        raise ValueError(f"{value} is beyond 2**53: the float64 bus cannot carry it exactly "
-                         f"(set it as a parameter, or keep it within +-2**53)")
-    return float(value)
-
-
 # -------------------------------------------------------------------- connection rules
 def connection_rule(src, dst, rounding: str | None) -> str | None:
     """Why src (an output) cannot feed dst (an input) with this rounding (None: it can)."""
@@ -234,6 +247,7 @@ class RawCall:
     n_values: bool  # FMI 3: nValues after the buffer
     typed: np.ndarray  # the buffer of the FMI type (`values` itself for float64)
     values: np.ndarray  # the float64 values (a bus slice or a staging array)
+    exact: np.ndarray | None = None  # 64-bit ports: TypedPort.carry_exact's cells (None: none)
 
 
 @dataclass(frozen=True)
@@ -296,12 +310,18 @@ class TypedPort:
 
     `values` is a float64 array (a slice of the bus for outputs, of a staging array for
     inputs); the FMI call reads or writes a buffer of the FMI type, which is `values`
-    itself when that type is float64 (no copy). The call gets plain addresses, bound
-    once: a get or set is one ctypes call and, for other types, one numpy copy.
+    itself when that type is float64 (no copy), else its own array or, for a 64-bit
+    integer port given `typed` (the raw uint64 cells parallel to `values`: the master's
+    xbus), that slice of `typed`. The call gets plain addresses, bound once: a get or
+    set is one ctypes call and, for other types, one numpy copy.
+
+    A 64-bit integer port may carry values exactly (`carry_exact`): an input entry then
+    copies its 8 bytes from an xbus cell instead of converting its float value; an
+    output entry that nothing reads as a float64 is not checked against 2**53.
     """
 
     def __init__(self, fmu, spec: PortSpec, vrs: list[int], values: np.ndarray,
-                 names: list[str] | None = None):
+                 names: list[str] | None = None, typed: np.ndarray | None = None):
         self.fmu, self.spec = fmu, spec
         self.n = len(vrs)
         self.names = list(names) if names else [f"vr {vr}" for vr in vrs]
@@ -310,8 +330,21 @@ class TypedPort:
             raise ValueError("a port's values must be a contiguous float64 array of its size")
         self.values = values[: self.n]
         self._keep = values
-        self.alias = np.dtype(spec.dtype) == np.float64
-        self.typed = self.values if self.alias else np.zeros(max(self.n, 1), dtype=spec.dtype)[: self.n]
+        dtype = np.dtype(spec.dtype)
+        self.alias = dtype == np.float64
+        self.wide = dtype.kind in "iu" and dtype.itemsize == 8
+        if self.alias:
+            self.typed = self.values
+        elif self.wide and typed is not None:
+            if typed.dtype != np.uint64 or not typed.flags.c_contiguous or len(typed) < self.n:
+                raise ValueError("a port's typed cells must be a contiguous uint64 array of its size")
+            self.typed = typed[: self.n].view(dtype)
+        else:
+            self.typed = np.zeros(max(self.n, 1), dtype=dtype)[: self.n]
+        self.exact: np.ndarray | None = None  # carry_exact: per entry, an xbus cell or -1
+        self.uses: list[str | None] = [None] * self.n  # what reads each output as a float
+        self._checked: np.ndarray | None = None  # outputs: the entries checked against 2**53
+        self._floats = self._x_dst = self._x_src = self._xbus = None
         self._get, self._set = raw(spec.get, spec.n_values), raw(spec.set, spec.n_values)
         args = (fmu._comp, ctypes.addressof(self.vrs), self.n, self.typed.ctypes.data)
         self._args = args + (self.n,) if spec.n_values else args
@@ -319,42 +352,90 @@ class TypedPort:
 
     prep = None  # no input preparation: a plain copy
 
+    def carry_exact(self, xbus: np.ndarray, exact: np.ndarray, uses: list[str | None] | None = None,
+                    inputs: bool = True) -> None:
+        """Carry this 64-bit port's values exactly. Inputs: entry j copies xbus[exact[j]]
+        (the 8 bytes of its source), -1: converted from its float value. Outputs (read into
+        their xbus cells, `typed`): entry j with exact[j] >= 0 is read by nothing as a
+        float; -1: something is (`uses[j]` says what), so a value beyond 2**53 is refused."""
+        if not self.wide:
+            return
+        exact = np.asarray(exact, dtype=np.int64)
+        if len(exact) != self.n:
+            raise ValueError("carry_exact needs one entry per variable of the port")
+        self.exact = exact
+        if inputs:
+            x = np.flatnonzero(exact >= 0)
+            self._x_dst, self._x_src = x, exact[x].astype(np.intp)
+            self._floats = np.flatnonzero(exact < 0)
+            self._xbus = xbus
+        else:
+            self._checked = exact < 0
+            self.uses = list(uses) if uses is not None else [None] * self.n
+
     def get(self) -> np.ndarray:
         if self.n:
             seq = self._log.seq
             if self._get(*self._args) > 1:
                 raise self.call_failed("get", seq)
             if not self.alias:
-                self._copy(self.values, self.typed)
+                self._to_float()
         return self.values
 
     def set(self) -> None:
         if self.n:
-            if not self.alias:
-                self._copy(self.typed, self.values)
+            self.stage()
+            self.push()
+
+    def stage(self) -> None:
+        """The FMI buffer filled from the float values (and the exact cells)."""
+        if self.alias:
+            return
+        if self._x_dst is None:
+            self._to_typed(slice(None))
+            return
+        if len(self._floats):
+            self._to_typed(self._floats)
+        self.typed.view(np.uint64)[self._x_dst] = self._xbus[self._x_src]
+
+    def push(self) -> None:
+        """The FMI set of the staged buffer."""
+        if self.n:
             seq = self._log.seq
             if self._set(*self._args) > 1:
                 raise self.call_failed("set", seq)
 
-    def _copy(self, dst: np.ndarray, src: np.ndarray) -> None:
-        """dst = src across the FMI type and float64; a value that would change on the
-        way (an Int64 beyond 2**53, a cast numpy warns about) is an error naming it."""
-        if src is self.typed:
-            j = first_inexact(src)
+    def _to_float(self) -> None:
+        """values = typed; an Int64/UInt64 beyond 2**53 that something reads as a float64
+        is an error naming it (never rounded)."""
+        if self.wide:
+            j = first_inexact(self.typed, self._checked)
             if j is not None:
                 raise self.inexact(j)
+        np.copyto(self.values, self.typed, casting="unsafe")  # integers to float never warn
+
+    def _to_typed(self, sel) -> None:
+        """typed[sel] = values[sel]; a value the cast would change (a NaN, one numpy warns
+        about) is an error naming it."""
+        src = self.values[sel]
         try:
             with np.errstate(all="raise"):
-                np.copyto(dst, src, casting="unsafe")
+                if isinstance(sel, slice):
+                    np.copyto(self.typed, src, casting="unsafe")
+                else:
+                    self.typed[sel] = src
         except FloatingPointError as exc:
-            bad = [n for n, x in zip(self.names, src) if not np.isfinite(x)] or self.names
-            raise self.fmu.step_error(f"{bad[0]} = {src[self.names.index(bad[0])]!r} cannot be "
+            names = [self.names[j] for j in np.arange(self.n)[sel]]
+            bad = [n for n, x in zip(names, src) if not np.isfinite(x)] or names
+            raise self.fmu.step_error(f"{bad[0]} = {src[names.index(bad[0])]!r} cannot be "
                                       f"passed as {self.spec.dtype} ({exc})", None) from None
 
     def inexact(self, j: int):
-        """The error of output j holding an integer the float64 bus cannot carry."""
-        return self.fmu.step_error(f"{self.names[j]} = {int(self.typed[j])} is beyond 2**53: the "
-                                   f"float64 bus cannot carry it exactly", None)
+        """The error of output j holding an integer beyond 2**53 that must be read as a float64."""
+        use = self.uses[j] if j < len(self.uses) else None
+        read = f"{use} reads it as a float64" if use else "it is read as a float64"
+        return self.fmu.step_error(f"{self.names[j]} = {int(self.typed[j])} is beyond 2**53: {read}, "
+                                   f"which cannot hold it exactly", None)
 
     def call_failed(self, what: str, seq: int):
         """The error of a failed get (`what` = "get") or set, quoting what the FMU logged."""
@@ -364,7 +445,31 @@ class TypedPort:
         """The FMI setter (inputs) or getter of this port, with plain addresses."""
         fn = self.spec.set if inputs else self.spec.get
         return [RawCall(self, address(fn), self._args[0], self._args[1], self.n, self.spec.n_values,
-                        self.typed, self.values)]
+                        self.typed, self.values, self.exact)]
+
+
+def typed_ports(port) -> list[tuple[int, "TypedPort"]]:
+    """(offset, port) of each TypedPort in a port, a PortGroup or a wrapper holding one
+    (`.port`), in order; a port of another kind (a plain Real port) has none."""
+    if isinstance(port, TypedPort):
+        return [(0, port)]
+    out, offset = [], 0
+    for p in getattr(port, "ports", ()):
+        inner = getattr(p, "port", p)
+        if isinstance(inner, TypedPort):
+            out.append((offset, inner))
+        offset += p.n
+    return out
+
+
+def carry_exact(port, xbus: np.ndarray, exact: np.ndarray, uses: list[str | None] | None = None,
+                inputs: bool = True) -> None:
+    """TypedPort.carry_exact on each 64-bit integer port inside `port` (entries of the
+    whole port: `exact` and `uses` per variable, in the port's order)."""
+    for off, p in typed_ports(port):
+        if p.wide:
+            p.carry_exact(xbus, exact[off:off + p.n], None if uses is None else uses[off:off + p.n],
+                          inputs)
 
 
 @dataclass

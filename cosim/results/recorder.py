@@ -301,12 +301,18 @@ def _append(recorder: "Recorder | None", datasets: list, columns: list, chunk_ro
 class Stream:
     """A set of channels sharing one time base, buffered (as float64) and appended in
     blocks. A channel is (name, unit) or (name, unit, dtype): Integer and Boolean FMU
-    outputs keep their dtype in the file."""
+    outputs keep their dtype in the file. The block cells of a channel named in `bits`
+    (dtype int64 or uint64) hold the 8 bytes of its integer, not a float: a 64-bit
+    value is written exactly at any value of its type."""
 
     def __init__(self, group: h5py.Group, channels: Sequence[tuple[str, str]], block_rows: int,
-                 recorder: "Recorder | None" = None):
+                 recorder: "Recorder | None" = None, bits: Sequence[str] = ()):
         self.recorder = recorder
         self.names = [c[0] for c in channels]
+        self.bits = {self.names.index(name): np.dtype(c[2]) for name in bits
+                     for c in channels if c[0] == name}
+        if any(dt.kind not in "iu" or dt.itemsize != 8 for dt in self.bits.values()):
+            raise ValueError("a stream's bit columns must be int64 or uint64")
         self.block = np.empty((block_rows, len(channels)))
         self.rows = 0
         # A chunk per block when the block is neither tiny nor huge: each full block is
@@ -335,7 +341,9 @@ class Stream:
     def write(self) -> None:
         if self.rows:
             data = self.block[: self.rows]
-            _append(self.recorder, self.datasets, [data[:, j] for j in range(data.shape[1])],
+            bits = self.bits
+            _append(self.recorder, self.datasets,
+                    [data[:, j].view(bits[j]) if j in bits else data[:, j] for j in range(data.shape[1])],
                     self.chunk_rows, self.extents)
             self.rows = 0
 
@@ -454,8 +462,11 @@ class Recorder:
         self.streams: dict[str, Stream] = {}
         self.results: list = []  # the tables, scalars and arrays declared
 
-    def stream(self, group: str, channels: Sequence[tuple[str, str]], block_rows: int) -> Stream:
-        s = Stream(self.file[group], channels, block_rows, self)
+    def stream(self, group: str, channels: Sequence[tuple[str, str]], block_rows: int,
+               bits: Sequence[str] = ()) -> Stream:
+        """A new stream in `group`; `bits`: 64-bit integer channels whose block cells hold
+        their 8 bytes (Stream)."""
+        s = Stream(self.file[group], channels, block_rows, self, bits)
         self.streams[group] = s
         return s
 

@@ -79,7 +79,8 @@ class KernelLayoutError(Unsupported):
 
 class _Port(Structure):
     _fields_ = [("fn", c_void_p), ("comp", c_void_p), ("vrs", c_void_p), ("n", c_int64),
-                ("n_values", c_int32), ("type", c_int32), ("typed", c_void_p), ("values", c_void_p)]
+                ("n_values", c_int32), ("type", c_int32), ("typed", c_void_p), ("values", c_void_p),
+                ("exact", c_void_p)]
 
 
 class _Unit(Structure):
@@ -106,6 +107,7 @@ class _State(Structure):
                 ("every", c_int64), ("n_rec", c_int64), ("rec_index", c_void_p),
                 ("n_conv", c_int64), ("conv_cols", c_void_p), ("conv_scale", c_void_p),
                 ("conv_shift", c_void_p),
+                ("xbus", c_void_p), ("n_xrec", c_int64), ("xrec_cols", c_void_p), ("xrec_index", c_void_p),
                 ("block", c_void_p), ("block_rows", c_int64), ("rows", c_int64), ("k_done", c_int64),
                 ("err_unit", c_int32), ("err_port", c_int32), ("err_status", c_int32),
                 ("err_pad", c_int32), ("err_seq", c_int64)]
@@ -353,6 +355,9 @@ class CompiledStepper:
         s.n_conv = len(rows.rec_cols)
         s.conv_cols = self._arr(rows.rec_cols, np.int64)
         s.conv_scale, s.conv_shift = self._arr(rows.rec_scale), self._arr(rows.rec_shift)
+        s.xbus = self._xbus(rows.xbus).ctypes.data
+        s.n_xrec = len(rows.xcols)
+        s.xrec_cols, s.xrec_index = self._arr(rows.xcols, np.int64), self._arr(rows.xindex, np.int64)
         traces = self.traces
         block = getattr(traces, "block", None)
         if not isinstance(block, np.ndarray) or block.dtype != np.float64 or not block.flags.c_contiguous \
@@ -366,6 +371,18 @@ class CompiledStepper:
         # Last, when nothing can refuse the plant any more: CVode's compiled callbacks.
         for install, data in self._rhs:
             install(address(self.lib.cvode_rhs), address(self.lib.cvode_roots), data)
+
+    def _xbus(self, xbus: np.ndarray) -> np.ndarray:
+        """The exact cells the kernel reads (the trace rows' xbus): every 64-bit input
+        port that copies cells must copy from this one array."""
+        if xbus.dtype != np.uint64 or not xbus.flags.c_contiguous:
+            raise Unsupported("the exact side path is not a contiguous uint64 array")
+        for in_calls, _ in self.calls:
+            for c in in_calls:
+                if c.exact is not None and getattr(c.port, "_xbus", None) is not xbus:
+                    raise Unsupported(f"{c.port.fmu.name}: a 64-bit port copies from other exact cells")
+        self._keep.append(xbus)
+        return xbus
 
     def _arr(self, values, dtype=np.float64) -> int:
         a = np.ascontiguousarray(np.asarray(values, dtype=dtype))
@@ -409,14 +426,14 @@ class CompiledStepper:
         for name, calls in (("in", in_calls), ("out", out_calls)):
             arr = (_Port * max(len(calls), 1))()
             for j, c in enumerate(calls):
-                self._port(arr[j], c, u.name)
+                self._port(arr[j], c, u.name, self._keep)
             self._keep.append(arr)
             setattr(cu, f"n_{name}_ports", len(calls))
             setattr(cu, f"{name}_ports", arr)
         self.calls.append((in_calls, out_calls))
 
     @staticmethod
-    def _port(cp: _Port, c: RawCall, unit: str) -> None:
+    def _port(cp: _Port, c: RawCall, unit: str, keep: list) -> None:
         for a in (c.values, c.typed):
             if not a.flags.c_contiguous:
                 raise Unsupported(f"{unit}: a port buffer is not contiguous")
@@ -425,6 +442,12 @@ class CompiledStepper:
         if (cp.type == TYPES["T_F8"]) != (c.typed.ctypes.data == c.values.ctypes.data):
             raise Unsupported(f"{unit}: a port aliases a buffer of another type")
         cp.typed, cp.values = c.typed.ctypes.data, c.values.ctypes.data
+        if c.exact is not None:
+            exact = np.ascontiguousarray(c.exact, dtype=np.int64)
+            if len(exact) != c.n:
+                raise Unsupported(f"{unit}: a port's exact cells differ from its length")
+            keep.append(exact)
+            cp.exact = exact.ctypes.data
 
     def _me(self, cu: _Unit, u, ep) -> None:
         cu.rk4 = int(ep.rk4)

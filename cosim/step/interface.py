@@ -11,6 +11,12 @@ Besides existence and causality this decides, for every value that crosses the b
 - the values of constant inputs (checked against the input's type, never rounded), and
   of signals driving Integer, Boolean and Enumeration inputs (`signal_bus_values`, each
   sample by the same rules, a Boolean from 0 and 1);
+- which 64-bit integer values travel exactly (icpwb.cosim.fmi.types.wide): a constant, a
+  connection between two 64-bit ports of the same type without a transformation, a
+  recorded output; and, for each 64-bit output, the first thing that reads it as a
+  float64 (`float_uses`: a measurement, a limit, a connection to a narrower or Real
+  input or with a transformation, a converted role channel), where a value beyond 2**53
+  is refused;
 - the communication step against each FMU's fixed internal step.
 """
 from __future__ import annotations
@@ -60,6 +66,10 @@ class Interface:
     conversions: list[dict] = field(default_factory=list)  # for the summary and the run file
     warnings: list[str] = field(default_factory=list)  # besides unchecked_units
     signal_vars: dict = field(default_factory=dict)  # non-Real inputs a signal drives: their VarInfo
+    wide: dict[str, str] = field(default_factory=dict)  # 64-bit integer channel -> "i8" / "u8"
+    exact_constants: dict[str, int] = field(default_factory=dict)  # 64-bit constant inputs
+    exact_inputs: set[str] = field(default_factory=set)  # 64-bit inputs copying their source's cell
+    float_uses: dict[str, str] = field(default_factory=dict)  # 64-bit output -> what reads it as a float
 
 
 def signal_bus_values(channel: str, var, samples: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -170,6 +180,7 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
             prep[link.dst] = InputPrep(scale, shift, link.round, rng)
         driven[link.dst] = link.src
     constants: dict[str, float] = {}
+    exact_constants: dict[str, int] = {}
     signal_vars: dict = {}
     for ch, value in plant.inputs.items():
         u, v = _unit(units, ch, "plant.inputs")
@@ -184,13 +195,11 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
         with _at(f"plant.inputs.{ch}"):
             var = u.require(v, {"input"}, type_=ANY)
         checked = fmi_types.check_value(var, value)
-        if not isinstance(checked, str):
-            try:
-                constants[ch] = fmi_types.bus_value(checked)
-            except ValueError as exc:  # an integer the float64 bus cannot hold exactly
-                checked = str(exc)
         if isinstance(checked, str):
             raise FMUError(f"plant.inputs.{ch} = {value!r}: {u.where(v)} is {var.type}: {checked}")
+        if fmi_types.wide(var):  # exact in its xbus cell; its float slot is read by nothing
+            exact_constants[ch] = int(checked[1])
+        constants[ch] = float(checked[1])
         driven[ch] = CONSTANT
     for ch in actuators:
         u, v = _unit(units, ch, "controller actuator")
@@ -280,6 +289,9 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
                 conversions.append(_conv_entry("record", ch, f"role {role}", conv))
     needed = ([k.src for k in plant.link_specs] + record + list(measurements)
               + [lim.channel for lim in limits.values()])
+    wide, exact_inputs, float_uses = _exact_paths(units, sc, set(needed) | set(driven), prep,
+                                                  exact_constants, measurements, limits, actuators,
+                                                  rec_conv, role_of)
     keys = {}
     for ch in set(needed) | set(driven):
         if ch in actuators:
@@ -288,7 +300,48 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
         keys[ch] = u.port_key(u.var(v))
     return Interface(driven, undriven, unchecked, limits, record, needed, constants, prep,
                      meas_conv, meas_units, rec_conv, rec_units, rec_types, keys, conversions,
-                     warnings, signal_vars)
+                     warnings, signal_vars, wide, exact_constants, exact_inputs, float_uses)
+
+
+def _exact_paths(units: dict, sc: Scenario, channels: set[str], prep: dict, exact_constants: dict,
+                 measurements: list[str], limits: dict, actuators: list[str], rec_conv: dict,
+                 role_of: dict):
+    """The 64-bit integer channels (-> their dtype), the 64-bit inputs that copy their
+    source's exact cell, and for each 64-bit output the first use that reads it as a
+    float64 (where a value beyond 2**53 is refused)."""
+    wide: dict[str, str] = {}
+    for ch in channels:
+        if ch not in actuators:
+            f, v = split_channel(ch)
+            w = fmi_types.wide(units[f].var(v))
+            if w:
+                wide[ch] = w
+    dtype = wide.get
+
+    exact_inputs = {ch for ch in exact_constants if dtype(ch)}
+    uses: dict[str, str] = {}
+    for link in sc.plant.link_specs:
+        src = dtype(link.src)
+        if src is None:
+            continue
+        if link.dst in prep:
+            p = prep[link.dst]
+            uses.setdefault(link.src, f"the connection {link.text} (x {p.scale:g} + {p.shift:g})")
+        elif src == dtype(link.dst):
+            exact_inputs.add(link.dst)
+        else:
+            f, v = split_channel(link.dst)
+            uses.setdefault(link.src, f"the connection {link.text} (to a {units[f].var(v).type} input)")
+    for ch in measurements:
+        if dtype(ch):
+            uses.setdefault(ch, f"the controller measurement {ch}")
+    for key, lim in limits.items():
+        if lim.channel not in actuators and dtype(lim.channel):
+            uses.setdefault(lim.channel, f"plant.limits.{key}")
+    for ch in rec_conv:
+        if dtype(ch):
+            uses.setdefault(ch, f"roles.{role_of.get(ch, '?')} (recorded converted)")
+    return wide, exact_inputs, uses
 
 
 def _is_output(units: dict, channel: str) -> bool:

@@ -42,7 +42,7 @@ import numpy as np
 
 from .bus import layout
 from icpwb.cosim.fmi.types import InputPrep as PortPrep
-from icpwb.cosim.fmi.types import converted as convert, record_dtype
+from icpwb.cosim.fmi.types import carry_exact, converted as convert, record_dtype
 from icpwb.errors import WorkbenchError
 from icpwb.cosim.fmi.fmu import FMUBase, FMUError, FMUStepError, FMUTerminated
 from icpwb.cosim.fmi.load import load_fmu
@@ -132,14 +132,17 @@ class Master:
         self.bus = np.zeros(len(bus.slots))
         for ch, value in iface.constants.items():
             self.bus[self.index[ch]] = value
+        self.xbus = self._xbus(iface)
         for ch in self.actuators:
             self.bus[self.index[ch]] = self._start_of(ch)
         self.wiring: list[_Wiring] = []
         for s in bus.units:
             u = by[s.name]
             w = _Wiring(u, s.in_index)
-            w.out_port = u.port(s.outputs, self.bus[s.offset:s.offset + len(s.outputs)])
+            w.out_port = u.port(s.outputs, self.bus[s.offset:s.offset + len(s.outputs)],
+                                typed=self.xbus[s.offset:s.offset + len(s.outputs)])
             w.in_port = u.port(s.inputs, prep=self._prep(s.name, s.inputs, iface.prep))
+            self._carry_exact(w, s)
             self.wiring.append(w)
         self.record_index = bus.indices(self.record)
         self.meas_index = bus.indices(self.measurements)
@@ -161,6 +164,38 @@ class Master:
                 lo[j] = -np.inf if lim.min is None else lim.min
                 hi[j] = np.inf if lim.max is None else lim.max
         self.act_lo, self.act_hi = lo, hi
+
+    def _xbus(self, iface) -> np.ndarray:
+        """The exact side path of 64-bit integers (icpwb.cosim.fmi.types): one raw 8-byte
+        cell per bus slot, holding each 64-bit output and constant input exactly."""
+        xbus = np.zeros(len(self.slots), dtype=np.uint64)
+        for ch, value in iface.exact_constants.items():
+            xbus.view(iface.wide[ch])[self.index[ch]] = value
+        return xbus
+
+    def _carry_exact(self, w: _Wiring, s) -> None:
+        """Unit s's 64-bit ports on the exact side path: inputs fed by a constant or a
+        64-bit output of their type copy its cell; outputs that something reads as a
+        float64 are checked against 2**53 (naming what reads them), the others are not."""
+        iface = self.interface
+        if not iface.wide:
+            return
+        outs = [f"{s.name}.{v}" for v in s.outputs]
+        carry_exact(w.out_port, self.xbus,
+                    np.array([-1 if ch in iface.float_uses else self.index[ch] for ch in outs], dtype=np.int64),
+                    [iface.float_uses.get(ch) for ch in outs], inputs=False)
+        ins = [f"{s.name}.{v}" for v in s.inputs]
+        carry_exact(w.in_port, self.xbus,
+                    np.array([s.in_index[j] if ch in iface.exact_inputs else -1 for j, ch in enumerate(ins)],
+                             dtype=np.int64))
+
+    def _exact_records(self) -> tuple[list[int], list[int]]:
+        """(column after time, bus index) of each recorded 64-bit integer channel, written
+        from its xbus cell (the role channels converted to their unit are floats)."""
+        iface = self.interface
+        cols = [j for j, ch in enumerate(self.record)
+                if ch in iface.wide and ch not in iface.record_conversions]
+        return cols, [self.index[self.record[j]] for j in cols]
 
     def _start_of(self, channel: str) -> float:
         """An actuated input's value until the controller commands it: the scenario's
@@ -268,7 +303,9 @@ class Master:
         ctrl = self.controller
         timing = tick_timing(sc.controller.timing, ticks, h, sc.seed) if ctrl is not None else None
         trace_rows = max(1, int(round(sc.output.flush_every / (h * every))))
-        traces = recorder.stream("traces", self._record_channels(), trace_rows)
+        xcols, xindex = self._exact_records()
+        traces = recorder.stream("traces", self._record_channels(), trace_rows,
+                                 bits=[self.record[j] for j in xcols])
         self._describe_traces(traces)
         if self.unit_conversions:  # root attributes can still be written before start()
             recorder.file.attrs["unit_conversions"] = json.dumps(self.unit_conversions)
@@ -302,7 +339,8 @@ class Master:
         for idx, samples in signals:
             self.bus[idx] = samples[0]
         self._initialise(hb)
-        rows = TraceRows(traces, self.bus, self.record_index, self.rec_cols, self.rec_scale, self.rec_shift)
+        rows = TraceRows(traces, self.bus, self.record_index, self.rec_cols, self.rec_scale, self.rec_shift,
+                         self.xbus, xcols, xindex)
         stepper = self._stepper(recorder, hb, signals, rows, every, h)
         self.loop_used = stepper.name
         recorder.start()
@@ -519,6 +557,14 @@ class Master:
         return [(self.index[ch], values) for ch, values in samples.items()]
 
     def _initialise(self, hb) -> None:
+        try:
+            self._initialise_units(hb)
+        except FMUStepError as exc:  # a failed get or set (an Int64 beyond 2**53): say when
+            if " t=" in str(exc):
+                raise
+            raise FMUStepError(f"{exc} (while initialising, at t=0 s)") from None
+
+    def _initialise_units(self, hb) -> None:
         for i, u in enumerate(self.units):
             hb[HB_WHAT] = i
             u.set_start(self.sc.plant.fmus[u.name].parameters)

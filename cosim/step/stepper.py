@@ -43,13 +43,21 @@ class Stepper(Protocol):
 
 
 class TraceRows:
-    """The trace rows of a run: the recorded bus channels, role channels converted."""
+    """The trace rows of a run: the recorded bus channels, role channels converted, and
+    64-bit integer channels (`xcols`, 0-based after time) as the 8 bytes of their xbus
+    cells (`xindex`), which the trace stream writes as int64 / uint64."""
 
     def __init__(self, traces, bus: np.ndarray, rec_index: np.ndarray, rec_cols: np.ndarray,
-                 rec_scale: np.ndarray, rec_shift: np.ndarray):
+                 rec_scale: np.ndarray, rec_shift: np.ndarray, xbus: np.ndarray | None = None,
+                 xcols: np.ndarray | None = None, xindex: np.ndarray | None = None):
         self.traces, self.take, self.rec_index = traces, bus.take, rec_index
         self.rec_cols, self.rec_scale, self.rec_shift = rec_cols, rec_scale, rec_shift
         self.converted = bool(rec_cols.size)
+        empty = np.zeros(0, dtype=np.intp)
+        self.xbus = xbus if xbus is not None else np.zeros(max(len(bus), 1), dtype=np.uint64)
+        self.xcols = empty if xcols is None else np.asarray(xcols, dtype=np.intp)
+        self.xindex = empty if xindex is None else np.asarray(xindex, dtype=np.intp)
+        self.exact = bool(self.xcols.size)
         names = list(getattr(traces, "names", []))[1:]  # after time
         self.rec_names = [names[c] if c < len(names) else f"column {c}" for c in rec_cols]
 
@@ -63,6 +71,8 @@ class TraceRows:
             cols = self.rec_cols
             vals[cols] = converted(vals[cols], self.rec_scale, self.rec_shift, self.rec_names,
                                    "recorded")
+        if self.exact:
+            row[1:].view(np.uint64)[self.xcols] = self.xbus[self.xindex]
         return self.traces.commit()
 
 

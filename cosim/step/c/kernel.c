@@ -8,9 +8,11 @@
  * two roundings, as in numpy), so both give bit-identical traces:
  *
  *   heartbeat time; input signals into the bus; per FMU: heartbeat what, gather the
- *   inputs from bus indices, scale/shift, rounding, range checks, set*, doStep, get*
- *   into the bus; heartbeat what = other; a trace row every `every` steps (recorded
- *   channels, converted columns); heartbeat steps.
+ *   inputs from bus indices, scale/shift, rounding, range checks, set* (64-bit integer
+ *   entries with an exact cell copied from xbus), doStep, get* into the bus (64-bit
+ *   ones into their xbus cells); heartbeat what = other; a trace row every `every`
+ *   steps (recorded channels, converted columns, 64-bit channels' 8 bytes); heartbeat
+ *   steps.
  *
  * It stops early, after the step that fills the trace block (Python writes it) or at a
  * failure: the return code says which, `err_*` say where (FMU, call, FMI status, the
@@ -61,7 +63,9 @@ typedef double *(*nv_data_fn)(void *);
     X(int32_t, n_values)       /* FMI 3: nValues after the buffer */ \
     X(int32_t, type)           /* T_*: the FMI buffer's element type */ \
     X(void *, typed)           /* that buffer (== values for T_F8) */ \
-    X(double *, values)        /* float64 values: a bus slice or the unit's staging inputs */
+    X(double *, values)        /* float64 values: a bus slice or the unit's staging inputs */ \
+    X(const int64_t *, exact)  /* T_I8/T_U8 (NULL: none): per entry an xbus cell or -1; inputs \
+                                * copy that cell's 8 bytes, outputs with one are not checked */
 
 #define UNIT_FIELDS(X) \
     X(int32_t, kind)           /* FMI2_CS, FMI3_CS, ME_FIXED, CALLBACK */ \
@@ -121,6 +125,10 @@ typedef double *(*nv_data_fn)(void *);
     X(const int64_t *, conv_cols) \
     X(const double *, conv_scale) \
     X(const double *, conv_shift) \
+    X(uint64_t *, xbus)        /* the 64-bit integers' exact cells, one per bus slot */ \
+    X(int64_t, n_xrec)         /* recorded 64-bit channels: their 8 bytes into the row */ \
+    X(const int64_t *, xrec_cols) \
+    X(const int64_t *, xrec_index) \
     X(double *, block)         /* the trace stream's row block (C order) */ \
     X(int64_t, block_rows) \
     X(int64_t, rows)           /* in/out: rows filled */ \
@@ -172,9 +180,23 @@ int64_t kernel_layout(const layout_row **rows) {
     return (int64_t)(sizeof LAYOUT / sizeof LAYOUT[0]);
 }
 
-static void to_typed(const port *p) {
+/* The port's float64 values into its typed buffer; a 64-bit entry with an exact cell
+ * copies that cell's 8 bytes instead (TypedPort.stage). */
+static void to_typed(const port *p, const uint64_t *xbus) {
     int64_t i, n = p->n;
     const double *v = p->values;
+    if (p->exact && (p->type == T_I8 || p->type == T_U8)) {
+        for (i = 0; i < n; i++) {
+            int64_t c = p->exact[i];
+            if (c >= 0)
+                ((uint64_t *)p->typed)[i] = xbus[c];
+            else if (p->type == T_I8)
+                ((int64_t *)p->typed)[i] = (int64_t)v[i];
+            else
+                ((uint64_t *)p->typed)[i] = (uint64_t)v[i];
+        }
+        return;
+    }
     switch (p->type) {
     case T_F4: for (i = 0; i < n; i++) ((float *)p->typed)[i] = (float)v[i]; break;
     case T_I1: for (i = 0; i < n; i++) ((int8_t *)p->typed)[i] = (int8_t)v[i]; break;
@@ -194,18 +216,20 @@ static void to_typed(const port *p) {
 #define EXACT_INT ((int64_t)1 << 53)
 
 /* The port's typed buffer into its float64 values; 0, or 1 + the index of an Int64 /
- * UInt64 value beyond 2**53 (refused as TypedPort.inexact: never rounded). */
+ * UInt64 value beyond 2**53 that something reads as a float (an entry without an exact
+ * cell; refused as TypedPort.inexact: never rounded). */
 static int64_t from_typed(const port *p) {
     int64_t i, n = p->n;
     double *v = p->values;
     if (p->type == T_I8)
         for (i = 0; i < n; i++) {
             int64_t x = ((int64_t *)p->typed)[i];
-            if (x > EXACT_INT || x < -EXACT_INT) return i + 1;
+            if ((x > EXACT_INT || x < -EXACT_INT) && !(p->exact && p->exact[i] >= 0)) return i + 1;
         }
     if (p->type == T_U8)
         for (i = 0; i < n; i++)
-            if (((uint64_t *)p->typed)[i] > (uint64_t)EXACT_INT) return i + 1;
+            if (((uint64_t *)p->typed)[i] > (uint64_t)EXACT_INT && !(p->exact && p->exact[i] >= 0))
+                return i + 1;
     switch (p->type) {
     case T_F4: for (i = 0; i < n; i++) v[i] = ((float *)p->typed)[i]; break;
     case T_I1: for (i = 0; i < n; i++) v[i] = ((int8_t *)p->typed)[i]; break;
@@ -344,7 +368,7 @@ int run_steps(state *s, int64_t k0, int64_t k1) {
             for (p = 0; p < u->n_in_ports; p++) {
                 const port *q = &u->in_ports[p];
                 if (!q->n) continue;
-                if (q->type != T_F8) to_typed(q);
+                if (q->type != T_F8) to_typed(q, s->xbus);
                 seq = *s->log_seq;
                 if ((st = call_port(q)) > 1) return fail(s, K_SET, k, (int32_t)i, (int32_t)p, st, seq);
             }
@@ -387,6 +411,7 @@ int run_steps(state *s, int64_t k0, int64_t k1) {
                 if (isfinite(*x) && !isfinite(y)) return fail(s, K_CONVERT, k, -1, 0, 0, 0);
                 *x = y;
             }
+            for (j = 0; j < s->n_xrec; j++) ((uint64_t *)vals)[s->xrec_cols[j]] = s->xbus[s->xrec_index[j]];
             s->rows++;
             if (s->rows == s->block_rows) {
                 hb[HB_STEPS] = (double)(k + 1);
