@@ -13,11 +13,14 @@ class Strict(BaseModel):
 
 
 def _no_bool(v: Any) -> Any:
-    """Numbers only: YAML's true and the text "20" are refused, not converted."""
+    """Numbers only: YAML's true and the text "20" are refused, not converted; so is a
+    whole number that a float64 cannot hold (2**53 + 1 would silently become 2**53)."""
     if isinstance(v, bool):
         raise ValueError("a number is expected, not a boolean")
     if isinstance(v, (str, bytes)):
         raise ValueError(f"a number is expected, not the text {v!r} (write it without quotes)")
+    if isinstance(v, int) and abs(v) > 2**53 and float(v) != v:
+        raise ValueError(f"{v} is beyond 2**53: a float64 cannot hold it exactly")
     return v
 
 

@@ -174,6 +174,14 @@ def _check_columns(time: list[float], value: list[float]) -> None:
         raise ValueError("table times must increase")
 
 
+def _whole(text: str) -> int | None:
+    """The integer a CSV cell writes without a point or an exponent (None: not one)."""
+    try:
+        return int(text.strip())
+    except ValueError:
+        return None
+
+
 MAX_TABLE_BYTES = 64 * 2**20  # a signal table file; a longer profile belongs in an FMU
 
 
@@ -203,6 +211,8 @@ def read_csv(path: Path) -> tuple[np.ndarray, np.ndarray]:
             raise ValueError(f"{path}:{i}: expected two numbers, got {row!r}") from None
         if not (math.isfinite(t) and math.isfinite(v)):
             raise ValueError(f"{path}:{i}: values must be finite")
+        if abs(v) >= 2**53 and _whole(row[1]) not in (None, v):  # 2**53 + 1 is no float64
+            raise ValueError(f"{path}:{i}: {row[1].strip()} is beyond 2**53: a float64 cannot hold it exactly")
         times.append(t)
         values.append(v)
     try:
