@@ -197,3 +197,32 @@ def test_a_signal_value_a_float64_cannot_hold_is_refused_in_one_line(tmp_path):
         with pytest.raises((ScenarioError, RunFailed)) as info:
             run_scenario(load_scenario_text(text, "sig.yaml", tmp_path), tmp_path / "out")
         assert "\n" not in str(info.value) and words in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+@pytest.mark.parametrize("how, name, value", [("parameters", "uint64", 2**64 - 2), ("parameters", "int64", 2**53),
+                                              ("inputs", "int64", BEYOND), ("inputs", "uint64", 2**64 - 1)])
+def test_an_fmu_computing_on_64_bit_values_gets_them_exactly(typed3, tmp_path, loop, how, name, value):
+    import fmpy
+
+    # TypedIO's <int>_out = <int>_in + 1, wrapping as C's uint64 does: 2**64 - 1 + 1 is 0
+    want = (value + 1) % 2**64 if name == "uint64" else value + 1
+    setting = f"{'A.' if how == 'inputs' else ''}{name}_in: {value}"
+    text = textwrap.dedent(f"""\
+        name: typed_{loop}
+        duration: 0.003
+        plant:
+          master: {loop}
+          fmus:
+            A: {{path: {typed3.name}{', parameters: {' + setting + '}' if how == 'parameters' else ''}}}
+          inputs: {{{setting if how == 'inputs' else ''}}}
+        """)
+    s = run_scenario(load_scenario_text(text, "t.yaml", typed3.parent), tmp_path)
+    assert s["status"] == "complete" and s["master_loop"] == loop
+    ref = fmpy.simulate_fmu(str(typed3), start_values={f"{name}_in": value}, stop_time=0.003, step_size=0.001,
+                            output=[f"{name}_out"])
+    assert int(ref[f"{name}_out"][-1]) == want
+    with open_run(s["run_file"]) as f:
+        ds = f[f"traces/A.{name}_out"]
+        assert ds.dtype == np.dtype(name)
+        assert _ints(ds) == [want] * 4

@@ -6,11 +6,8 @@ PROVENANCE by scripts/build_reference_fmus.sh: no one here wrote them, so they t
 master's reading of the standard, not the tests' own reading of it.
 
 - Feedthrough (FMI 3 and FMI 2 CS) copies every input to its output. Every integer type
-  at the edge of what the bus carries gives fmpy's values exactly, in its own HDF5 dtype.
-  The bus is one float64 array, so an Int64/UInt64 value beyond +-2**53 (the UInt64 and
-  Int64 extremes 2**64-1, -2**63, 2**63-1) cannot be carried exactly: it is refused in
-  one line naming the variable, at setup when a scenario puts it on the bus, at the
-  step where an FMU outputs it, never rounded.
+  at its extreme gives fmpy's values exactly, in its own HDF5 dtype (the 64-bit ones at
+  +-2**53 here; at their extremes and 2**53 + 1 in tests/test_int64_exact.py).
 - Stair (FMI 2 CS) asks to terminate at 9 s (fmi2Discard with fmi2Terminated): the run
   ends `complete` there, with fmpy's trace.
 - The parameter-resetting FMU (20-sim's way: every value reset in fmi2SetupExperiment)
@@ -25,10 +22,9 @@ import numpy as np
 import pytest
 from fmpy import simulate_fmu
 
-from icpwb.cosim.config.names import ScenarioError
 from icpwb.cosim.fmi.check import check_fmu
 from icpwb.cosim.results.recorder import open_run, run_info
-from icpwb.cosim.run.runner import RunFailed, run_scenario
+from icpwb.cosim.run.runner import run_scenario
 from wbtest_scenarios import one_fmu_plant
 
 DATA = Path(__file__).parent / "data" / "reference_fmus"
@@ -37,7 +33,7 @@ STAIR2 = DATA / "fmi2" / "Stair.fmu"
 LOOPS = ("python", "compiled")
 STEP = 0.1  # Feedthrough's fixedInternalStepSize (FMI 3); Stair's DefaultExperiment stepSize is 0.2
 
-# Each integer type at its extreme, or at the edge of the float64 bus (+-2**53) for 64 bits.
+# Each integer type at its extreme; the 64-bit ones at +-2**53 (their extremes: test_int64_exact.py).
 EDGE3 = {"Int8_input": -128, "UInt8_input": 255, "Int16_input": -32768, "UInt16_input": 65535,
          "Int32_input": -2**31, "UInt32_input": 2**32 - 1, "Int64_input": -2**53,
          "UInt64_input": 2**53, "Boolean_input": True, "Enumeration_input": 2,
@@ -88,32 +84,6 @@ def test_feedthrough_gives_fmpys_values_exactly_in_each_type(tmp_path, fmu, edge
     if "UInt64_input" in edge:
         assert int(ref["UInt64_output"][-1]) == 2**53 and int(ref["Int64_output"][-1]) == -2**53
         assert float(ref["Float32_continuous_output"][-1]) == float(np.float32(0.1))  # 0.10000000149...
-
-
-@pytest.mark.parametrize("name, value", [("UInt64", 2**64 - 1), ("Int64", -2**63), ("Int64", 2**63 - 1),
-                                         ("UInt64", 2**53 + 1)])
-@pytest.mark.parametrize("loop", LOOPS)
-def test_feedthrough_64_bit_extremes_fmpy_carries_are_refused_in_one_line_never_rounded(tmp_path, name,
-                                                                                         value, loop):
-    ref = simulate_fmu(str(FEED3), start_values={f"{name}_input": value}, stop_time=0.2,
-                       output_interval=STEP, output=[f"{name}_output"])
-    assert int(ref[f"{name}_output"][-1]) == value  # fmpy: exact
-    # set as a start value (exact): the FMU outputs it, the bus cannot carry it
-    with pytest.raises(RunFailed) as info:
-        run_scenario(scenario(FEED3, f"ext_{loop}", 0.2, STEP, loop, parameters={f"{name}_input": value}),
-                     tmp_path)
-    msg = str(info.value)
-    assert "\n" not in msg
-    assert f"A: {name}_output = {value} is beyond 2**53: the float64 bus cannot carry it exactly" in msg
-    with open_run(tmp_path / f"ext_{loop}" / "run.h5") as f:
-        assert run_info(f)["status"] == "failed"
-        assert all(int(x) != value for x in f[f"traces/A.{name}_output"][:])  # nothing rounded was kept
-    # put on the bus by the scenario: refused before the FMU is started
-    with pytest.raises(ScenarioError) as info:
-        run_scenario(scenario(FEED3, f"bus_{loop}", 0.2, STEP, loop, inputs={f"{name}_input": value}), tmp_path)
-    assert "\n" not in str(info.value)
-    assert f"plant.inputs.A.{name}_input = {value}" in str(info.value)
-    assert f"{value} is beyond 2**53: the float64 bus cannot carry it exactly" in str(info.value)
 
 
 @pytest.mark.parametrize("loop", LOOPS)

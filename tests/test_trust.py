@@ -274,29 +274,6 @@ def test_64_bit_integers_up_to_2_53_are_recorded_exactly_as_fmpy_gives_them(type
     assert int(ref["uint64_out"][-1]) == 2**53 and int(ref["int64_out"][-1]) == -2**53 + 1
 
 
-@pytest.mark.parametrize("loop", ["compiled", "python"])
-@pytest.mark.parametrize("name, start", [("uint64", 2**64 - 2), ("int64", 2**53)])
-def test_an_output_beyond_2_53_fails_the_run_in_one_line_naming_it(typed3, tmp_path, loop, name,
-                                                                   start):
-    from icpwb.cosim.run.runner import RunFailed
-
-    with pytest.raises(RunFailed) as info:
-        _typed_run(typed3, tmp_path, loop, parameters=f"{name}_in: {start}")
-    msg = str(info.value)
-    assert "\n" not in msg
-    assert f"A: {name}_out = {start + 1} is beyond 2**53: the float64 bus cannot carry it exactly" in msg
-
-
-@pytest.mark.parametrize("value", [2**53 + 1, 2**64 - 1])
-def test_a_scenario_value_beyond_2_53_on_the_bus_is_refused_at_setup(typed3, tmp_path, value):
-    from icpwb.cosim.config.names import ScenarioError
-
-    name = "int64_in" if value < 2**63 else "uint64_in"
-    with pytest.raises(ScenarioError, match=rf"plant.inputs.A.{name} = {value}: .* {value} is beyond "
-                                       rf"2\*\*53: the float64 bus cannot carry it exactly"):
-        _typed_run(typed3, tmp_path, "python", inputs=f"A.{name}: {value}")
-
-
 def test_the_recorder_refuses_a_value_its_integer_dataset_cannot_hold(tmp_path):
     import h5py
 

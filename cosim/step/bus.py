@@ -7,9 +7,11 @@ straight into its slice; its inputs are gathered from bus indices. Within one FM
 outputs and inputs are grouped by the FMI call that carries them (`keys`: Real first,
 then Integer, Boolean, ... in order of appearance), so that each call reads or writes a
 contiguous slice. Integer, Boolean and Enumeration values travel as float64, exact up
-to 2**53; an Int64 or UInt64 value beyond that is refused in one line naming the
-variable (icpwb.cosim.fmi.types.first_inexact), never rounded. This module is pure (no FMUs), so the layout can be tested on its own;
-`icpwb.cosim.step.interface` checks the names against the FMUs first.
+to 2**53; Int64, UInt64 and FMI 3 Enumeration values are also held exactly in the
+master's xbus, one raw 8-byte cell per slot of this layout (same index), which 64-bit
+ports read and write (icpwb.cosim.fmi.types). This module is pure (no FMUs), so the
+layout can be tested on its own; `icpwb.cosim.step.interface` checks the names against
+the FMUs first.
 """
 from __future__ import annotations
 

@@ -24,6 +24,11 @@ refused with a line naming the first difference. It is called through ctypes.CDL
 releases the GIL: the FMUs' logger callbacks (fmpy's ctypes callbacks) and the step
 callbacks take it back while they run.
 
+64-bit integer ports take part: the kernel copies their exact xbus cells into the FMI
+buffers of inputs, checks outputs against 2**53 only where something reads them as a
+float64, and writes recorded 64-bit channels' 8 bytes into the trace rows, as the Python
+stepper does (icpwb.cosim.fmi.types.TypedPort).
+
 Not covered (`Unsupported`, the reason recorded; the master then runs the Python
 stepper): discrete inputs of a Model Exchange FMU, a port without raw calls, a trace
 stream without a row block, no C compiler.
