@@ -112,7 +112,7 @@ USES = {  # what reads A.Int64_output as a float64 -> (scenario part, the words 
                         "  options: {measurement: A.Int64_output}\n",
                     "the controller measurement A.Int64_output"),
     "real_input": ("A.Int64_output -> B.Float64_continuous_input", "",
-                   "the connection A.Int64_output -> B.Float64_continuous_input (to a Float64 input)"),
+                   "the connection A.Int64_output -> B.Float64_continuous_input (Float64 input)"),
     "transformed": ("{from: A.Int64_output, to: B.Int64_input, offset: 1.0}", "",
                     "the connection A.Int64_output -> B.Int64_input (x 1 + 1)"),
     "limit": ("", "", "plant.limits.big"),
@@ -226,3 +226,18 @@ def test_an_fmu_computing_on_64_bit_values_gets_them_exactly(typed3, tmp_path, l
         ds = f[f"traces/A.{name}_out"]
         assert ds.dtype == np.dtype(name)
         assert _ints(ds) == [want] * 4
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_a_rounded_real_into_a_64_bit_input_is_checked_against_the_types_range(tmp_path, loop):
+    # float(2**63 - 1) is 2**63, which no Int64 holds: refused after rounding, never cast
+    conn = ["{from: A.Float64_continuous_output, to: B.Int64_input, round: nearest}"]
+    extra = "  inputs: {A.Float64_continuous_input: %s}\n"
+    with pytest.raises(RunFailed) as info:
+        run_scenario(_chain(f"r63_{loop}", loop, conn, {}, extra % "9.223372036854775808e+18", fmus="AB"),
+                     tmp_path)
+    assert "\n" not in str(info.value)
+    assert "input B.Int64_input = 9.223372036854776e+18 after rounding is outside its range" in str(info.value)
+    s = run_scenario(_chain(f"r62_{loop}", loop, conn, {}, extra % "4.611686018427387904e+18", fmus="AB"), tmp_path)
+    with open_run(s["run_file"]) as f:
+        assert _ints(f["traces/B.Int64_output"]) == [2**62] * 4

@@ -125,6 +125,17 @@ def value_range(v) -> tuple[int, int] | None:
     return RANGE.get(v.type)
 
 
+def float_range(v) -> tuple[float, float] | None:
+    """value_range as the floats within it that a rounded float input is checked against:
+    float(2**63 - 1) is 2**63, which no Int64 holds, so the bounds are rounded inwards."""
+    rng = value_range(v)
+    if rng is None:
+        return None
+    lo, hi = (float(x) for x in rng)
+    return (lo if lo >= rng[0] else float(np.nextafter(lo, np.inf)),
+            hi if hi <= rng[1] else float(np.nextafter(hi, -np.inf)))
+
+
 def on_bus(v) -> str | None:
     """Why variable v cannot be exchanged over the bus (None: it can)."""
     k = kind(v.type)

@@ -175,7 +175,7 @@ def check_interface(units: dict, sc: Scenario, actuators: list[str], measurement
         if conv is not None:
             scale, shift = scale * conv.factor, shift * conv.factor + conv.offset
             conversions.append(_conv_entry("connection", link.src, link.dst, conv))
-        rng = fmi_types.value_range(dst) if link.round else None
+        rng = fmi_types.float_range(dst) if link.round else None
         if (scale, shift) != (1.0, 0.0) or link.round:
             prep[link.dst] = InputPrep(scale, shift, link.round, rng)
         driven[link.dst] = link.src
@@ -331,7 +331,7 @@ def _exact_paths(units: dict, sc: Scenario, channels: set[str], prep: dict, exac
             exact_inputs.add(link.dst)
         else:
             f, v = split_channel(link.dst)
-            uses.setdefault(link.src, f"the connection {link.text} (to a {units[f].var(v).type} input)")
+            uses.setdefault(link.src, f"the connection {link.text} ({units[f].var(v).type} input)")
     for ch in measurements:
         if dtype(ch):
             uses.setdefault(ch, f"the controller measurement {ch}")
