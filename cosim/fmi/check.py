@@ -84,7 +84,9 @@ def _said(stdout: str) -> str:
 def _probe_child(path: str, interface: str) -> int:
     """Body of the child: the master's loading, initialisation and one step; every log
     message is printed as it comes (a crash then still shows the last one)."""
-    from icpwb.cosim.fmi.types import on_bus
+    import numpy as np
+
+    from icpwb.cosim.fmi.types import carry_exact, on_bus
     from icpwb.cosim.fmi.fmu import MessageLog
     from icpwb.cosim.fmi.load import load_fmu
 
@@ -111,7 +113,10 @@ def _probe_child(path: str, interface: str) -> int:
         for n in names:
             order.setdefault(unit.port_key(unit.var(n)), len(order))
         names.sort(key=lambda n: order[unit.port_key(unit.var(n))])
-        port = unit.port(names)
+        # every output read as `run` records it: 64-bit integers exact, into their cells
+        cells = np.zeros(max(len(names), 1), dtype=np.uint64)
+        port = unit.port(names, typed=cells)
+        carry_exact(port, cells, np.arange(len(names)), inputs=False)
         unit.set_start({})
         unit.initialise(0.0)
         unit.exit_initialisation()
