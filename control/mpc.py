@@ -98,6 +98,8 @@ class CondensedMPC:
         pos, vel = np.hstack([self.phi_p, self.gam_p]), np.hstack([self.phi_v, self.gam_v])
         self._M = np.vstack([pos, pos + lead_s * vel, vel, vel])
         self._xd = np.zeros(n + N)
+        # [x0; d] as the caller of `solve_xd` fills it in place: x0, then d_0..d_{N-1}
+        self.xd_x, self.xd_d = self._xd[:n], self._xd[n:]
         self._off = np.zeros(4 * N)
         self._m2gT = -2.0 * self.gam_p.T  # f[:N] = -2 Gp^T (r - off_p); the 2 is exact
         self._res = np.zeros(N)
@@ -105,6 +107,8 @@ class CondensedMPC:
         # state rows' 4N bounds are written by each assembly (`_assemble`, from `limits`).
         self.bu = np.concatenate([np.full(N, limits.u[1]), np.full(2 * N, 1e30), np.zeros(4 * N)])
         self.bl = np.concatenate([np.full(N, limits.u[0]), np.zeros(2 * N), np.zeros(4 * N)])
+        # The slices a tick writes, made once (a view costs as much as a small ufunc call).
+        self._views = (self._off[:N], self.f[:N], self.bu[3 * N:], self.bl[3 * N:])
         self.solver = solver
         self.failures = 0
         self.solve_ns: list[int] = []
@@ -160,10 +164,20 @@ class CondensedMPC:
 
     def qp_d(self, x0, r, d):
         """`qp` for an input disturbance d_0..d_{N-1} (w = Gamma d), in one product."""
-        self._xd[:self._n] = x0
-        self._xd[self._n:] = d
-        np.dot(self._M, self._xd, out=self._off)
-        return self._assemble(self._off, r)
+        self.xd_x[:] = x0
+        self.xd_d[:] = d
+        return self._assemble_xd(r)
+
+    def _assemble_xd(self, r) -> tuple:
+        """The QP of [x0; d] as it stands in `xd_x`, `xd_d`."""
+        off = self._off
+        off_p, f_u, bu_s, bl_s = self._views
+        np.dot(self._M, self._xd, out=off)
+        np.subtract(r, off_p, out=self._res)
+        np.dot(self._m2gT, self._res, out=f_u)
+        np.subtract(self._hi, off, out=bu_s)
+        np.subtract(self._lo, off, out=bl_s)
+        return self.H, self.f, self.Ac, self.bl, self.bu
 
     def _assemble(self, off: np.ndarray, r) -> tuple:
         g = 3 * self.N
@@ -183,6 +197,11 @@ class CondensedMPC:
         t0 = perf_counter_ns()
         return self._solve(t0, *self.qp_d(x0, r, d))
 
+    def solve_xd(self, r) -> tuple[float, int]:
+        """`solve_d` with x0 and d written in place into `xd_x` and `xd_d` (no copies)."""
+        t0 = perf_counter_ns()
+        return self._solve(t0, *self._assemble_xd(r))
+
     def _solve(self, t0: int, H, f, A, bl, bu) -> tuple[float, int]:
         """Solve the assembled QP; `t0` (ns) began the assembly: `solve_ns` holds what a
         solve costs, assembly and solver (what benchmarks/controller_tick.py times)."""
@@ -198,7 +217,9 @@ class CondensedMPC:
             z, ok = self._solve_osqp(H, f, A, bl, bu)
             status = 1 if ok else -1
         self.solve_ns.append(perf_counter_ns() - t0)
-        if not ok or not math.isfinite(float(np.add.reduce(z))):
+        # z . z is finite exactly when every entry is: the bounds keep |z| <= 1e30, far
+        # below the 1e154 at which a square overflows (one BLAS call, not a reduction)
+        if not ok or not math.isfinite(z.dot(z)):
             self.failures += 1
             status = min(int(status), -1)
             # Fall back to the rest of the last good plan (shifted), which respects the

@@ -100,10 +100,12 @@ class Observer:
         self.L = observer_gain(self.Aa, self.Ca, poles)
         self.n = n
         self.dm = dm
-        self.z = np.zeros(n + 1)
+        self.z = np.zeros(n + 1)  # updated in place: `x` is a view of it
+        self._x = self.z[:n]
         # The update as one product: z+ = [Aa - L Ca, Ba, L] [z; u; y] (a tick's budget).
         self._G = np.hstack([self.Aa - np.outer(self.L, self.Ca), self.Ba[:, None], self.L[:, None]])
         self._v = np.zeros(n + 3)
+        self._vz = self._v[:n + 1]
 
     def reset(self, x0) -> None:
         self.z[:] = 0.0
@@ -112,18 +114,18 @@ class Observer:
     def update(self, u: float, y: float) -> None:
         """One step: z+ = Aa z + Ba u + L (y - Ca z), with the measurement of this tick."""
         v = self._v
-        v[:-2] = self.z
+        self._vz[:] = self.z
         v[-2] = u
         v[-1] = y
         np.dot(self._G, v, out=self.z)
 
     @property
     def x(self) -> np.ndarray:
-        return self.z[: self.n]
+        return self._x
 
     @property
     def d(self) -> float:
-        return float(self.z[self.n])
+        return self.z.item(self.n)
 
 
 class DisturbanceMemory:
@@ -247,6 +249,6 @@ class DisturbanceMemory:
             return
         idx = phase + np.arange(N)
         if period:
-            idx = idx % max(period, 1)
+            idx %= max(period, 1)
         np.minimum(idx, self.prev_len - 1, out=idx)
-        out[:] = self.prev[idx]
+        self.prev.take(idx, out=out, mode="clip")  # every index is in range: no buffered copy

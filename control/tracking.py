@@ -73,6 +73,9 @@ class PulseReference:
         self._r = np.zeros(horizon)
         self._tab_shape, self._tab_stretch = None, None
         self._wrap_tab, self._wrap_shape, self._wrap_stretch, self._wrap_rr = np.zeros(0), None, None, None
+        # `preview_less`'s tables less an offset: (source table, offset, difference) for
+        # the pulse table, the wrapped table and the flat baseline
+        self._less: dict[str, tuple] = {}
         self.reset()
 
     def reset(self) -> None:
@@ -145,6 +148,37 @@ class PulseReference:
             return self._r
         self._r[:] = self._wrapped(rr, phase + self.N + 1)[phase + 1:phase + self.N + 1]
         return self._r
+
+    def preview_less(self, phase: int, offset: float) -> np.ndarray:
+        """`preview(phase) - offset` (the reference in an MPC's deviation variables), the
+        same float operations, as a read-only view of a table kept per source table and
+        offset: a tick subtracts nothing."""
+        N = self.N
+        if phase >= 0:
+            rr = self.qrs.rr_s
+            wraps = rr is not None and rr > self.shape.length_s * self.stretch
+            if wraps and (phase + N) * self.dt >= rr:
+                return self._less_of("wrap", self._wrapped(rr, phase + N + 1), offset)[phase + 1:phase + N + 1]
+            tab = self._tables()[1]
+            if phase + N < len(tab):
+                return self._less_of("pulse", tab, offset)[phase + 1:phase + N + 1]
+        key = self.shape.baseline_mm
+        got = self._less.get("flat")
+        if got is None or got[0] != key or got[1] != offset:
+            flat = np.full(N, key)
+            got = self._less["flat"] = (key, offset, self._frozen(np.subtract(flat, offset)))
+        return got[2]
+
+    def _less_of(self, slot: str, tab: np.ndarray, offset: float) -> np.ndarray:
+        got = self._less.get(slot)
+        if got is None or got[0] is not tab or got[1] != offset:
+            got = self._less[slot] = (tab, offset, self._frozen(np.subtract(tab, offset)))
+        return got[2]
+
+    @staticmethod
+    def _frozen(a: np.ndarray) -> np.ndarray:
+        a.flags.writeable = False  # handed out as views: a write would change later ticks
+        return a
 
     def _wrapped(self, rr: float, n: int) -> np.ndarray:
         """The reference at ticks 0..n-1 since the trigger when the horizon reaches one RR
@@ -246,7 +280,6 @@ class _DeviationMPC(Strategy):
                          u=tuple(v - self.u_op for v in limits.u))
         self.mpc = CondensedMPC(model.A, model.B.ravel(), horizon, shifted, solver=solver,
                                 lead_s=floor.lead_s)
-        self._r = np.zeros(horizon)
         self.set_floor(floor.at(trough_mm))
 
     def set_floor(self, floor_mm: float | None) -> None:
@@ -258,8 +291,8 @@ class _DeviationMPC(Strategy):
         self.set_floor(self.floor.at(new.trough_mm))
 
     def preview(self, ref: PulseReference, phase: int) -> np.ndarray:
-        np.subtract(ref.preview(phase), self.y_op, out=self._r)
-        return self._r
+        """The reference over the horizon less the operating point (read-only)."""
+        return ref.preview_less(phase, self.y_op)
 
     def x0(self, baseline_mm: float) -> np.ndarray:
         return np.array([baseline_mm - self.y_op, 0.0])
@@ -346,19 +379,23 @@ class OffsetFreeStrategy(_DeviationMPC):
             # off the reference, it is dropped and the MPC goes on without it.
             self.memory.clear(discard_current=True)
             self.guard_trips += 1
-        r = self.preview(ref, phase)
-        d_now = self.obs.d
-        if self.periodic and phase >= 0:
-            self.memory.predict(phase, self.mpc.N, ref.period_ticks(), self._d, d_now)
+        r = ref.preview_less(phase, self.y_op)
+        obs, mpc = self.obs, self.mpc
+        remember = self.periodic and phase >= 0
+        # An input disturbance goes straight into the QP's [x0; d] (`solve_xd`).
+        d = mpc.xd_d if self.dm.kind == "input" else self._d
+        if remember:
+            self.memory.predict(phase, mpc.N, ref.period_ticks(), d, obs.d)
         else:
-            self._d[:] = d_now
-        if self.dm.kind == "output":
-            du, status = self.mpc.solve(self.obs.x, r, self._d, None)
+            d[:] = obs.d
+        if d is self._d:
+            du, status = mpc.solve(obs.x, r, d, None)
         else:
-            du, status = self.mpc.solve_d(self.obs.x, r, self._d)
-        self.obs.update(du, pos - self.y_op)
-        if self.periodic and phase >= 0:
-            self.memory.record(phase - self.memory_lag, self.obs.d)
+            mpc.xd_x[:] = obs.x
+            du, status = mpc.solve_xd(r)
+        obs.update(du, pos - self.y_op)
+        if remember:
+            self.memory.record(phase - self.memory_lag, obs.d)
         return du + self.u_op, status
 
     def steady_state(self, baseline_mm: float) -> np.ndarray:
@@ -438,15 +475,16 @@ class TrackingController(Controller):
         self.strategy.reset(self.ref.shape.baseline_mm)
 
     def step(self, t: float, y: np.ndarray, u: np.ndarray, log: np.ndarray) -> None:
-        pos = float(y[0])
-        trig, phase = self.ref.update(t, float(y[1]))
-        r_now = self.ref.now(phase)
-        u[0], log[5] = self.strategy.command(pos, phase, r_now, self.ref)
+        ref, strategy = self.ref, self.strategy
+        pos, ecg = y.item(0), y.item(1)
+        trig, phase = ref.update(t, ecg)
+        r_now = ref.now(phase)
+        u[0], log[5] = strategy.command(pos, phase, r_now, ref)
         log[0] = r_now
         log[1] = 1.0 if trig else 0.0
         log[2] = phase
-        log[3] = self.strategy.d_hat
-        conv = self.strategy.convergence_mm
+        log[3] = strategy.d_hat
+        conv = strategy.convergence_mm
         log[4] = conv if math.isfinite(conv) else -1.0
 
     def summary(self) -> dict:

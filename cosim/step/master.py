@@ -293,6 +293,15 @@ class Master:
             m_scale, m_shift = self.meas_scale, self.meas_shift
             act_lo, act_hi, act_index = self.act_lo, self.act_hi, self.act_index
             clipped = np.empty(n_a)
+            noise_std, standard_normal = self.noise_std, rng.standard_normal
+            # the controller row: time, measured, command (clipped), raw command, log, tick time
+            c_y, c_cmd = slice(1, 1 + n_m), slice(1 + n_m, 1 + n_m + n_a)
+            c_raw, c_log = slice(1 + n_m + n_a, 1 + n_m + 2 * n_a), slice(1 + n_m + 2 * n_a, 1 + n_m + 2 * n_a + n_l)
+            # One actuator without tick timing (the usual case): its command as a Python
+            # float, clipped as ndarray.clip does (x > lo ? x : lo, then v < hi ? v : hi).
+            single = n_a == 1 and timing is None
+            if single:
+                a_bus, a_lo, a_hi, a_raw = int(act_index[0]), float(act_lo[0]), float(act_hi[0]), 1 + n_m + n_a
             hb[HB_WHAT] = HB_CONTROLLER
             ctrl.reset(ControllerContext(sc.controller.period, 0.0, sc.seed))
             ctrl.open_results(recorder)  # tables must exist before the file goes SWMR
@@ -325,8 +334,9 @@ class Master:
             if converted:
                 y[:] = convert(y, m_scale, m_shift, self.measurements, "measurement")
             if has_noise:
-                rng.standard_normal(out=noise)
-                np.add(y, noise * self.noise_std, out=y)
+                standard_normal(out=noise)
+                np.multiply(noise, noise_std, out=noise)
+                np.add(y, noise, out=y)
             hb[HB_WHAT] = HB_CONTROLLER
             t0 = perf()
             try:
@@ -341,19 +351,31 @@ class Master:
                                       f"into u and return None")
             crow = ctl_stream.row()
             crow[0] = t
-            crow[1:1 + n_m] = y
-            crow[1 + n_m + n_a:1 + n_m + 2 * n_a] = u_cmd
-            # A handful of actuators: Python floats are cheaper than numpy reductions here.
-            cmd = u_cmd.tolist()
-            if not all(map(isfinite, cmd)):
-                raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
-            u_cmd.clip(act_lo, act_hi, out=clipped)
-            kept = clipped.tolist()
-            if kept != cmd:
-                saturated += sum(map(ne, kept, cmd))
-            bus[act_index] = clipped if timing is None else timing.applied(clipped, bus[act_index])
-            crow[1 + n_m:1 + n_m + n_a] = clipped
-            crow[1 + n_m + 2 * n_a:1 + n_m + 2 * n_a + n_l] = log
+            crow[c_y] = y
+            if single:
+                c = u_cmd.item(0)
+                if not isfinite(c):
+                    raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
+                v = c if c > a_lo else a_lo
+                v = v if v < a_hi else a_hi
+                if v != c:
+                    saturated += 1
+                bus[a_bus] = v
+                crow[a_raw] = c
+                crow[a_raw - 1] = v
+            else:
+                crow[c_raw] = u_cmd
+                # A handful of actuators: Python floats are cheaper than numpy reductions here.
+                cmd = u_cmd.tolist()
+                if not all(map(isfinite, cmd)):
+                    raise ControllerError(f"controller returned a non-finite command at t={t:.6g} s")
+                u_cmd.clip(act_lo, act_hi, out=clipped)
+                kept = clipped.tolist()
+                if kept != cmd:
+                    saturated += sum(map(ne, kept, cmd))
+                bus[act_index] = clipped if timing is None else timing.applied(clipped, bus[act_index])
+                crow[c_cmd] = clipped
+            crow[c_log] = log
             crow[-1] = dt_us
             if ctl_stream.commit():
                 hb[HB_WHAT] = HB_OTHER
