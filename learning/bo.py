@@ -131,33 +131,66 @@ def _rbf(Xs: np.ndarray) -> np.ndarray:
     return K
 
 
+def _rbf_full(Xs: np.ndarray) -> np.ndarray:
+    """`_rbf` without scipy's argument checks (most of its cost at these sizes): the
+    squared distances summed over the dimensions in order, as pdist's sqeuclidean sums
+    them, the same bits (tests/test_bo.py compares the two)."""
+    diff = Xs[:, np.newaxis, :] - Xs[np.newaxis, :, :]
+    diff *= diff
+    d2 = diff[..., 0].copy()
+    for k in range(1, diff.shape[2]):
+        d2 += diff[..., k]
+    d2 *= -0.5
+    K = np.exp(d2, out=d2)
+    np.fill_diagonal(K, 1)
+    return K
+
+
+class _Likelihood:
+    """The log marginal likelihood of y (normalised) over inputs X and its gradient in
+    theta, in the order of operations of scikit-learn's GaussianProcessRegressor with
+    make_gp's kernel. What does not depend on theta (the squared input differences, the
+    identity) is computed once per fit, not at each of the search's evaluations."""
+
+    def __init__(self, X: np.ndarray, y: np.ndarray):
+        self.X, self.n = X, X.shape[0]
+        self.d2 = (X[:, np.newaxis, :] - X[np.newaxis, :, :]) ** 2
+        self.eye = np.eye(self.n)
+        self.y2 = y[:, np.newaxis]
+        self.diag = np.diag_indices(self.n)
+
+    def __call__(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
+        n, eye = self.n, self.eye
+        c, ls, noise = np.exp(theta[0]), np.exp(theta[1:-1]), np.exp(theta[-1])
+        R = _rbf_full(self.X / ls)
+        d = len(ls)
+        # K's gradient, laid out as np.dstack lays it out: (n, n, d + 2), C order
+        K_gradient = np.empty((n, n, d + 2))
+        np.multiply(c, R, out=K_gradient[:, :, 0])
+        grad_ls = self.d2 / (ls ** 2)
+        grad_ls *= R[..., np.newaxis]
+        np.multiply(grad_ls, c, out=K_gradient[:, :, 1:d + 1])
+        np.multiply(noise, eye, out=K_gradient[:, :, d + 1])
+        K = K_gradient[:, :, 0] + K_gradient[:, :, d + 1]
+        K[self.diag] += JITTER
+        try:
+            L = _cholesky(K)
+        except np.linalg.LinAlgError:
+            return -np.inf, np.zeros_like(theta)
+        y2 = self.y2
+        alpha = _cho_solve(L, y2)
+        lml = -0.5 * np.einsum("ik,ik->k", y2, alpha)
+        lml -= np.log(np.diag(L)).sum()
+        lml -= n / 2 * np.log(2 * np.pi)
+        inner = np.einsum("ik,jk->ijk", alpha, alpha)
+        inner -= _cho_solve(L, eye)[..., np.newaxis]
+        grad = 0.5 * np.einsum("ijl,jik->kl", inner, K_gradient)
+        return lml.sum(axis=-1), grad.sum(axis=-1)
+
+
 def _log_marginal_likelihood(theta: np.ndarray, X: np.ndarray, y: np.ndarray) -> tuple[float, np.ndarray]:
-    """Log marginal likelihood of y (normalised) and its gradient in theta, in the order
-    of operations of scikit-learn's GaussianProcessRegressor with make_gp's kernel."""
-    n = X.shape[0]
-    c, ls, noise = np.exp(theta[0]), np.exp(theta[1:-1]), np.exp(theta[-1])
-    R = _rbf(X / ls)
-    grad_ls = (X[:, np.newaxis, :] - X[np.newaxis, :, :]) ** 2 / (ls ** 2)
-    grad_ls *= R[..., np.newaxis]
-    C = np.full((n, n), c)
-    eye = np.eye(n)
-    K = C * R + noise * eye
-    K_gradient = np.dstack((np.full((n, n, 1), c) * R[:, :, np.newaxis],
-                            grad_ls * C[:, :, np.newaxis], noise * eye[:, :, np.newaxis]))
-    K[np.diag_indices_from(K)] += JITTER
-    try:
-        L = _cholesky(K)
-    except np.linalg.LinAlgError:
-        return -np.inf, np.zeros_like(theta)
-    y2 = y[:, np.newaxis]
-    alpha = _cho_solve(L, y2)
-    lml = -0.5 * np.einsum("ik,ik->k", y2, alpha)
-    lml -= np.log(np.diag(L)).sum()
-    lml -= n / 2 * np.log(2 * np.pi)
-    inner = np.einsum("ik,jk->ijk", alpha, alpha)
-    inner -= _cho_solve(L, np.eye(n))[..., np.newaxis]
-    grad = 0.5 * np.einsum("ijl,jik->kl", inner, K_gradient)
-    return lml.sum(axis=-1), grad.sum(axis=-1)
+    """Log marginal likelihood of y (normalised) and its gradient in theta (`_Likelihood`)."""
+    return _Likelihood(X, y)(theta)
 
 
 class FastGP:
@@ -184,8 +217,10 @@ class FastGP:
         self.y_std = std if std != 0.0 else 1.0
         yn = (y - self.y_mean) / self.y_std
 
+        likelihood = _Likelihood(X, yn)
+
         def objective(theta):
-            lml, grad = _log_marginal_likelihood(theta, X, yn)
+            lml, grad = likelihood(theta)
             return -lml, -grad
 
         rng = np.random.RandomState(self.seed)  # scikit-learn reseeds at every fit

@@ -173,6 +173,16 @@ class LearningWriter:
     def period(self, row: PeriodRow) -> None:
         self._periods.append(_row(row, PeriodRow))
 
+    def periods(self, rows: list[PeriodRow]) -> None:
+        """Several period rows: one append of the block where the table takes blocks
+        (`extend`, as the run file's tables do), else row by row."""
+        extend = getattr(self._periods, "extend", None)
+        if extend is None:
+            for row in rows:
+                self.period(row)
+        elif rows:
+            extend([_row(row, PeriodRow) for row in rows])
+
     def posterior(self, row: PosteriorRow, post: Posterior) -> None:
         for name, array in self._surfaces.items():
             array.append(np.asarray(getattr(post, name), float))

@@ -67,6 +67,7 @@ class LearningController(Controller):
                                   icp_channel: "mmHg"}
         self.references = dict(getattr(tracking, "references", None) or {})
         self.n_track_log = len(tracking.log_channels)
+        self._views: tuple = (None, None)  # (y, log, the tracking's part of each), see step
         self.skip, self.final_rest_periods = skip_periods, final_rest_periods
         # theta's names and the cost's waveform terms (a learning section without them:
         # the paper's two parameters and amplitude term)
@@ -118,12 +119,16 @@ class LearningController(Controller):
                       epsilon_mm=s.epsilon_mm, periods_per_iteration=s.periods)
 
     def step(self, t: float, y: np.ndarray, u: np.ndarray, log: np.ndarray) -> None:
-        self.tracking.step(t, y[:-1], u, log[: self.n_track_log])
+        views = self._views
+        if views[0] is not y or views[1] is not log:  # the master passes the same buffers each tick
+            views = self._views = (y, log, y[:-1], log[: self.n_track_log])
+        self.tracking.step(t, views[2], u, views[3])
         if self.n_icp < len(self.icp):
-            self.icp[self.n_icp] = y[-1]
+            self.icp[self.n_icp] = y.item(-1)
             self.n_icp += 1
-        log[self.n_track_log] = len(self.iterations) if self.phase == "learning" else 0
-        log[self.n_track_log + 1] = self._counted_flag
+        n = self.n_track_log
+        log[n] = len(self.iterations) if self.phase == "learning" else 0
+        log[n + 1] = self._counted_flag
 
     # -- per beat ------------------------------------------------------------------
     def _amp(self, p: np.ndarray) -> float:
@@ -205,8 +210,7 @@ class LearningController(Controller):
             it.J = float(np.mean(it.costs))
             it.p2p_mmHg, it.mean_mmHg = float(np.mean(it.amps)), float(np.mean(it.means))
             it.end_s = period.end_s
-            for row in it.periods:  # written with their iteration: one slow tick, not many
-                self.out.period(row)
+            self.out.periods(it.periods)  # written with their iteration: one slow tick, not many
             self.out.iteration(it)
             t0 = time.perf_counter()
             # safe BO's mean constraint: against the rest just before, not the drifted start
