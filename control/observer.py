@@ -162,6 +162,7 @@ class DisturbanceMemory:
         self.gain = gain
         self.effect = np.asarray(effect, float).ravel()
         self.resample = resample  # False: indexed by ticks since the trigger only
+        self._index_key, self._indices = None, {}
         self.clear()
 
     def clear(self, discard_current: bool = False) -> None:
@@ -247,8 +248,19 @@ class DisturbanceMemory:
         if phase + N <= self.prev_len and (not period or phase + N <= period):
             out[:] = self.prev[phase:phase + N]  # no wrap, no hold: a slice
             return
-        idx = phase + np.arange(N)
-        if period:
-            idx %= max(period, 1)
-        np.minimum(idx, self.prev_len - 1, out=idx)
-        self.prev.take(idx, out=out, mode="clip")  # every index is in range: no buffered copy
+        self.prev.take(self._index(phase, N, period), out=out, mode="clip")
+
+    def _index(self, phase: int, N: int, period: int | None) -> np.ndarray:
+        """The stored ticks that `predict` reads at `phase`: wrapped at the period, held
+        at the last one; kept per phase until the period or the stored length changes."""
+        key = (N, period, self.prev_len)
+        if key != self._index_key:
+            self._index_key, self._indices = key, {}
+        idx = self._indices.get(phase)
+        if idx is None:
+            idx = phase + np.arange(N)
+            if period:
+                idx %= max(period, 1)
+            np.minimum(idx, self.prev_len - 1, out=idx)
+            self._indices[phase] = idx
+        return idx

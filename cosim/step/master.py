@@ -73,6 +73,27 @@ class StopFlag:
         self.reason: str | None = None
 
 
+class _Noise:
+    """Measurement noise, drawn for a block of ticks at once and scaled by each channel's
+    standard deviation: the generator fills a block value after value, so row i holds what
+    the i-th tick's own draw would (one call a block instead of two a tick)."""
+
+    def __init__(self, rng: np.random.Generator, std: np.ndarray, ticks: int):
+        self.rng, self.std = rng, std
+        self.block = np.empty((max(1, min(ticks, 1024)), len(std)))
+        self.i = len(self.block)
+
+    def next(self) -> np.ndarray:
+        """This tick's noise (a row of the block: read it before the next call)."""
+        if self.i == len(self.block):
+            self.rng.standard_normal(out=self.block)
+            self.block *= self.std
+            self.i = 0
+        row = self.block[self.i]
+        self.i += 1
+        return row
+
+
 class _Wiring:
     def __init__(self, unit: FMUBase, in_index: np.ndarray):
         self.unit, self.in_index = unit, in_index
@@ -285,7 +306,6 @@ class Master:
             ctl_stream = recorder.stream("controller", ch, ctl_rows)
             n_m, n_a, n_l = len(self.measurements), len(self.actuators), len(log_ch)
             y = np.zeros(n_m)
-            noise = np.zeros(n_m)
             u_cmd = self.bus[self.act_index].copy()  # a command not written holds its start
             log = np.zeros(n_l)
             has_noise = bool(np.any(self.noise_std > 0))
@@ -293,7 +313,7 @@ class Master:
             m_scale, m_shift = self.meas_scale, self.meas_shift
             act_lo, act_hi, act_index = self.act_lo, self.act_hi, self.act_index
             clipped = np.empty(n_a)
-            noise_std, standard_normal = self.noise_std, rng.standard_normal
+            next_noise = _Noise(rng, self.noise_std, n_steps // ticks + 1).next
             # the controller row: time, measured, command (clipped), raw command, log, tick time
             c_y, c_cmd = slice(1, 1 + n_m), slice(1 + n_m, 1 + n_m + n_a)
             c_raw, c_log = slice(1 + n_m + n_a, 1 + n_m + 2 * n_a), slice(1 + n_m + 2 * n_a, 1 + n_m + 2 * n_a + n_l)
@@ -334,9 +354,7 @@ class Master:
             if converted:
                 y[:] = convert(y, m_scale, m_shift, self.measurements, "measurement")
             if has_noise:
-                standard_normal(out=noise)
-                np.multiply(noise, noise_std, out=noise)
-                np.add(y, noise, out=y)
+                np.add(y, next_noise(), out=y)
             hb[HB_WHAT] = HB_CONTROLLER
             t0 = perf()
             try:
