@@ -37,11 +37,13 @@ class PulseShape:
         y = np.array([b, b, b + self.magnitude_mm, b + self.magnitude_mm, b,
                       b - self.neg_magnitude_mm, b])
         object.__setattr__(self, "_knots", (t, y, list(zip(t[:-1], t[1:], y[:-1], y[1:]))))
+        object.__setattr__(self, "_length_s",
+                           self.delay_s + self.rise_s + self.up_s + self.fall_s + self.down_s)
 
     @property
     def length_s(self) -> float:
         """Total length from trigger to the end of the pulse."""
-        return self.delay_s + self.rise_s + self.up_s + self.fall_s + self.down_s
+        return self._length_s
 
     @property
     def peak_mm(self) -> float:

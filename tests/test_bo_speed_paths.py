@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from icpwb.cosim.results.recorder import Recorder, open_run
-from icpwb.learning.bo import FastGP, SkoptUCBOptimizer, UCBOptimizer, make_gp
+from icpwb.learning.bo import FastGP, SkoptUCBOptimizer, UCBOptimizer, _rbf, _rbf_full, make_gp
 
 BOUNDS = [(0.0, 0.2), (0.2, 1.25)]
 
@@ -136,3 +136,15 @@ def test_whole_chunk_blocks_and_a_partial_flush_in_between(tmp_path):
     with open_run(tmp_path / "r.h5") as f:
         np.testing.assert_array_equal(f["controller/time"][:], np.arange(float(k)))
         np.testing.assert_array_equal(f["controller/n"][:], np.arange(k))
+
+
+def test_the_rbf_without_scipys_checks_is_pdists_to_the_bit():
+    """`_rbf_full` (the likelihood's kernel) against `_rbf` (pdist and squareform), on
+    random inputs of 1 to 6 dimensions and 2 to 24 points, some on a coarse grid (ties)."""
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        n, d = int(rng.integers(2, 25)), int(rng.integers(1, 7))
+        X = rng.random((n, d)) / np.exp(rng.uniform(np.log(0.05), np.log(5.0), d))
+        if trial % 3 == 0:
+            X = np.round(X, 1)
+        assert _rbf_full(X).tobytes() == _rbf(X).tobytes(), (n, d)
