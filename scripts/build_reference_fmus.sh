@@ -6,18 +6,23 @@
 #   COMMIT: the commit to build (default: the one in tests/data/reference_fmus/PROVENANCE)
 #
 # Builds the FMI 2 and FMI 3 sets with cmake in a scratch folder and copies the FMUs
-# listed in FMUS into tests/data/reference_fmus/fmi2 and fmi3, with the LICENSE and a
-# PROVENANCE file (commit, compiler, cmake, date). CI cannot fetch, so the built
-# binaries are committed; this script is how they were made.
+# listed in FMUS_2 and FMUS_3 into tests/data/reference_fmus/fmi2 and fmi3, with the
+# LICENSE and a PROVENANCE file (commit, compiler, cmake, date). CI cannot fetch, so the
+# built binaries are committed; this script is how they were made.
+#
+# Environment (for builds that are not the committed set, e.g. benchmarks/peer_libcosim.py):
+#   OUT     the folder to fill instead of tests/data/reference_fmus
+#   FMUS_2  the FMI 2 FMUs to build (default: Feedthrough Stair); FMUS_3 the FMI 3 ones;
+#           an empty list skips that FMI version
 set -euo pipefail
 
 here=$(cd "$(dirname "$0")/.." && pwd)
-out=$here/tests/data/reference_fmus
+out=${OUT:-$here/tests/data/reference_fmus}
 src=${1:?"usage: $0 SOURCE [COMMIT] (a clone or mirror of modelica/Reference-FMUs)"}
 commit=${2:-$(sed -n 's/^commit: //p' "$out/PROVENANCE" 2>/dev/null || true)}
 commit=${commit:-HEAD}
-FMUS_2="Feedthrough Stair"
-FMUS_3="Feedthrough Stair"
+FMUS_2=${FMUS_2-"Feedthrough Stair"}
+FMUS_3=${FMUS_3-"Feedthrough Stair"}
 
 scratch=$(mktemp -d)
 trap 'rm -rf "$scratch"' EXIT
@@ -28,6 +33,7 @@ git --git-dir="$gd" archive "$commit" | tar -x -C "$scratch/src"
 
 for v in 2 3; do
   fmus=FMUS_$v
+  [ -n "${!fmus}" ] || continue
   cmake -S "$scratch/src" -B "$scratch/build$v" -DFMI_VERSION=$v -DCMAKE_BUILD_TYPE=Release >/dev/null
   # one target per FMU: some others (Resource) do not build with -Werror on newer gcc
   cmake --build "$scratch/build$v" --target ${!fmus} >/dev/null
@@ -46,5 +52,5 @@ cp "$scratch/src/LICENSE.txt" "$out/LICENSE.txt"
   echo "fmi3: $FMUS_3"
   echo "license: 2-Clause BSD (LICENSE.txt)"
 } >"$out/PROVENANCE"
-(cd "$out" && sha256sum fmi2/*.fmu fmi3/*.fmu >SHA256SUMS)
+(cd "$out" && sha256sum $(for v in 2 3; do f=FMUS_$v; for m in ${!f}; do echo fmi$v/$m.fmu; done; done) >SHA256SUMS)
 echo "built into $out"
