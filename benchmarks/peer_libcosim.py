@@ -14,8 +14,8 @@ measured per block of B steps, B = the steps in 50 ms simulated (icpwb's master 
 compiled loop in such blocks between two Python events; libcosim gets the same blocks):
 a block's wall time / B, the first block of each run left out (it holds libcosim's
 initialisation). The report gives the median and p99 of those over every block of every
-repetition, the median over repetitions of the whole run's wall per step (initialisation
-included), and the ratios icpwb / libcosim.
+repetition, the median over repetitions of the whole run's wall per step and of the first
+block's wall (both with the initialisation), and the ratios icpwb / libcosim.
 
 Traces: every recorded channel of the last repetition, icpwb's run file against
 libcosim's observer, sample by sample on the same time grid; the largest absolute
@@ -24,8 +24,11 @@ from the outputs the others had at the start of the step. icpwb steps FMUs in th
 plant's order (Gauss-Seidel): an input whose source is stepped earlier sees the output
 of the same step. A case in which every connection runs from an FMU stepped later to one
 stepped earlier is a Jacobi step in both engines, and the traces must agree to round-off
-(relative 1e-9 of the channel's largest value, checked: the run prints FAILED otherwise);
-in the others the difference is the coupling scheme's, O(h) (shown, not checked). Round-off
+(relative 1e-9 of the channel's largest value, checked). In the others the difference
+is the coupling scheme's, O(h), and is shown, not checked; there a third trace, untimed,
+checks that libcosim's is the Jacobi step's: fmpy FMU2Slaves driven as libcosim's
+fixed-step algorithm drives its slaves (`jacobi_loop`), which must agree with libcosim
+to round-off. A failed check prints FAILED and ends with exit status 1. Round-off
 remains where an FMU uses the time: libcosim counts it in integer nanoseconds and hands
 the FMU k*10^6 ns / 10^9, icpwb k*h, which differ in the last bit at some steps.
 
@@ -115,19 +118,23 @@ class Timing:
 
     block_us: list[float] = field(default_factory=list)  # per step, every timed block
     run_us: list[float] = field(default_factory=list)  # whole run per step, one per repetition
+    first_ms: list[float] = field(default_factory=list)  # the untimed first block, one per repetition
 
     def summary(self) -> dict[str, float]:
         us = np.asarray(self.block_us)
         return {"median_us_per_step": float(np.median(us)),
                 "p99_us_per_step": float(np.percentile(us, 99, method="inverted_cdf")),
-                "run_median_us_per_step": statistics.median(self.run_us)}
+                "run_median_us_per_step": statistics.median(self.run_us),
+                "first_block_median_ms": statistics.median(self.first_ms)}
 
 
 @dataclass
 class Run:
-    """One run's wall per step of each timed block, whole-run wall, and traces by channel."""
+    """One run's wall per step of each timed block, whole-run wall, the first block's wall
+    (from the start of the run: initialisation included), and traces by channel."""
 
     block_us: list[float]
+    first_s: float
     run_s: float
     time: np.ndarray
     traces: dict[str, np.ndarray]
@@ -202,6 +209,8 @@ def run_libcosim(case: Case, h: float, n: int, block: int) -> Run:
         if not step(min(block, n - k)):
             raise RuntimeError(f"libcosim failed to step {case.name} at t={k * h:g} s")
         blocks.append((perf() - t0) / min(block, n - k) * 1e6)
+        if k == 0:
+            first_s = perf() - t_start
     run_s = perf() - t_start
     traces, grid = {}, None
     for channel in case.record:
@@ -209,7 +218,7 @@ def run_libcosim(case: Case, h: float, n: int, block: int) -> Run:
         t_ns, values = observed(obs, si, vr, ty == VarType.INTEGER, n)
         traces[channel] = values
         grid = t_ns
-    return Run(blocks[1:], run_s, np.asarray(grid, float) * 1e-9, traces, pool)
+    return Run(blocks[1:], first_s, run_s, np.asarray(grid, float) * 1e-9, traces, pool)
 
 
 def observed(obs, slave: int, vr: int, integer: bool, n: int) -> tuple[list[int], np.ndarray]:
@@ -226,6 +235,72 @@ def observed(obs, slave: int, vr: int, integer: bool, n: int) -> tuple[list[int]
         raise RuntimeError(f"libcosim's observer returned steps {steps[:3]}...{steps[-3:]}, "
                            f"not 0..{n}")
     return list(t0) + list(t1), np.asarray(list(v0) + list(v1), float)
+
+
+# ---------------------------------------------------------------- libcosim's step, written out
+def jacobi_loop(case: Case, h: float, n: int, work: Path) -> dict[str, np.ndarray]:
+    """case.record over steps 0..n from fmpy FMU2Slaves driven as libcosim's fixed-step
+    algorithm drives its slaves (Real variables only): start values, setupExperiment and
+    enterInitializationMode; as many initialisation iterations (set the pending inputs,
+    read the outputs into the connected inputs' pending values) as there are FMUs;
+    exitInitializationMode; then per step: set the pending inputs, doStep every FMU, read
+    the outputs into the pending values."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    slaves, vr = {}, {}
+    try:
+        for name, path in case.fmus.items():
+            md = read_model_description(str(path))
+            vr[name] = {v.name: v.valueReference for v in md.modelVariables if v.type == "Real"}
+            s = FMU2Slave(guid=md.guid, modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name,
+                          unzipDirectory=extract(str(path), unzipdir=tempfile.mkdtemp(dir=work)))
+            s.instantiate()
+            slaves[name] = s
+
+        def ref(channel: str) -> tuple[FMU2Slave, list[int]]:
+            unit, var = channel.split(".", 1)
+            if var not in vr[unit]:
+                raise KeyError(f"{case.name}: {unit} has no Real variable {var}")
+            return slaves[unit], [vr[unit][var]]
+
+        for channel, value in (case.inputs | case.parameters).items():
+            s, r = ref(channel)
+            s.setReal(r, [float(value)])
+        links = [(ref(f"{a}.{o}"), ref(f"{b}.{i}")) for a, o, b, i in case.links]
+        pending: list[float | None] = [None] * len(links)
+
+        def set_pending() -> None:
+            for ((_, _), (s, r)), v in zip(links, pending):
+                if v is not None:
+                    s.setReal(r, [v])
+
+        def transfer() -> None:
+            for j, ((s, r), _) in enumerate(links):
+                pending[j] = s.getReal(r)[0]
+
+        for s in slaves.values():
+            s.setupExperiment(startTime=0.0)
+            s.enterInitializationMode()
+        for _ in slaves:
+            set_pending()
+            transfer()
+        for s in slaves.values():
+            s.exitInitializationMode()
+        rec = [ref(c) for c in case.record]
+        out = np.empty((n + 1, len(rec)))
+        out[0] = [s.getReal(r)[0] for s, r in rec]
+        for k in range(n):
+            set_pending()
+            for s in slaves.values():
+                s.doStep(k * h, h)
+            transfer()
+            out[k + 1] = [s.getReal(r)[0] for s, r in rec]
+        return {c: out[:, j] for j, c in enumerate(case.record)}
+    finally:
+        for s in slaves.values():
+            s.terminate()
+            s.freeInstance()
 
 
 # ---------------------------------------------------------------- icpwb
@@ -279,11 +354,12 @@ def run_icpwb(loaded, run_file: Path, n: int) -> tuple[Run, str]:
         raise RuntimeError(f"icpwb's run ended early: {counters}")
     marks.append((t1, n))
     blocks = [(tb - ta) / (kb - ka) * 1e6 for (ta, ka), (tb, kb) in zip(marks, marks[1:]) if kb > ka]
+    first_s = marks[1][0] - t0
     with h5py.File(run_file, "r") as f:
         traces = {c: np.asarray(f["traces"][c][:], float) for c in loaded.scenario.plant.record}
         grid = f["traces/time"][:]
     run_file.unlink()
-    return Run(blocks[1:], t1 - t0, grid, traces), counters["master_loop"]
+    return Run(blocks[1:], first_s, t1 - t0, grid, traces), counters["master_loop"]
 
 
 # ---------------------------------------------------------------- the cases
@@ -339,19 +415,41 @@ def cases(ref: dict[str, Path], builtin: dict[str, Path]) -> list[Case]:
 
 
 # ---------------------------------------------------------------- reporting
-def compare(case: Case, a: Run, b: Run) -> dict:
-    """Largest |icpwb - libcosim| per channel, over the common time grid."""
+def differences(case: Case, a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> dict:
+    """Largest |a - b| per channel of case.record; the worst relative to the channel's
+    largest |b|, and whether that is round-off."""
+    diff = {c: float(np.max(np.abs(a[c] - b[c]))) for c in case.record}
+    scale = {c: float(np.max(np.abs(b[c]))) or 1.0 for c in case.record}
+    worst = max(case.record, key=lambda c: diff[c] / scale[c])
+    rel = diff[worst] / scale[worst]
+    return {"max_abs_diff": diff, "worst_channel": worst, "worst_rel_diff": rel,
+            "round_off": rel <= ROUND_OFF}
+
+
+def compare(case: Case, a: Run, b: Run, jacobi: dict[str, np.ndarray] | None) -> dict:
+    """icpwb's traces against libcosim's, over the common time grid, and libcosim's against
+    the written-out Jacobi loop's where there is one; `checked`: what must be round-off."""
     if len(a.time) != len(b.time) or np.max(np.abs(a.time - b.time)) > 1e-9:
         raise RuntimeError(f"{case.name}: the engines' time grids differ "
                            f"({len(a.time)} and {len(b.time)} samples)")
-    diff = {c: float(np.max(np.abs(a.traces[c] - b.traces[c]))) for c in case.record}
-    scale = {c: float(np.max(np.abs(b.traces[c]))) or 1.0 for c in case.record}
-    worst = max(case.record, key=lambda c: diff[c] / scale[c])
-    out = {"max_abs_diff": diff, "worst_channel": worst, "worst_rel_diff": diff[worst] / scale[worst],
-           "same_scheme": case.jacobi}
-    if case.jacobi:
-        out["round_off_met"] = out["worst_rel_diff"] <= ROUND_OFF
+    out = {"same_scheme": case.jacobi, "icpwb_vs_libcosim": differences(case, a.traces, b.traces)}
+    if jacobi is not None:
+        out["jacobi_loop_vs_libcosim"] = differences(case, jacobi, b.traces)
+    out["checked"] = ["icpwb_vs_libcosim"] if case.jacobi else list(out)[2:]
+    out["round_off_met"] = all(out[k]["round_off"] for k in out["checked"])
     return out
+
+
+def select(todo: list[Case], wanted: list[str]) -> list[Case]:
+    """The cases named in `wanted`, each by its name or a prefix of one name only."""
+    picked = []
+    for w in wanted:
+        hits = [c for c in todo if c.name == w] or [c for c in todo if c.name.startswith(w)]
+        if len(hits) != 1:
+            raise SystemExit(f"--only: '{w}' names {'no' if not hits else 'more than one'} case of: "
+                             + "; ".join(c.name for c in todo))
+        picked += [c for c in hits if c not in picked]
+    return [c for c in todo if c in picked]
 
 
 def loadavg() -> str:
@@ -385,6 +483,8 @@ def main(argv: list[str] | None = None) -> None:
         if args.json:
             Path(args.json).write_text(json.dumps(data, indent=2) + "\n")
             print(f"wrote {args.json}")
+    if not data["traces_agree"]:
+        sys.exit(1)
 
 
 def report(args: argparse.Namespace) -> dict:
@@ -399,12 +499,7 @@ def report(args: argparse.Namespace) -> dict:
         plant = {m: builtin(m, log=lambda s: print(s, file=sys.stderr)) for m in ("Motor", "Balloon", "Phantom")}
         todo = cases(ref, plant)
         if args.only:
-            wanted = [w.strip() for w in args.only.split(",")]
-            bad = [w for w in wanted if sum(c.name.startswith(w) for c in todo) != 1]
-            if bad:
-                raise SystemExit(f"--only: {', '.join(bad)} names no single case of: "
-                                 + "; ".join(c.name for c in todo))
-            todo = [c for c in todo if any(c.name.startswith(w) for w in wanted)]
+            todo = select(todo, [w.strip() for w in args.only.split(",")])
         h = args.step
         block = max(1, round(BLOCK_S / h))
         setup = {}
@@ -435,7 +530,11 @@ def report(args: argparse.Namespace) -> dict:
                 for t, run in ((icpwb_t[c.name], a), (lib_t[c.name], b)):
                     t.block_us += run.block_us
                     t.run_us.append(run.run_s / n * 1e6)
+                    t.first_ms.append(run.first_s * 1e3)
                 last[c.name] = (a, b)
+        # libcosim's step written out in fmpy, untimed: where the schemes differ, it shows
+        # that libcosim's traces are that Jacobi step's
+        jacobi = {c.name: jacobi_loop(c, h, setup[c.name][1], work) for c in todo if not c.jacobi}
     load_after = loadavg()
 
     versions = {p: metadata.version(p) for p in ("libcosimpy", "fmpy", "numpy", "h5py")}
@@ -443,39 +542,47 @@ def report(args: argparse.Namespace) -> dict:
           + f", cpus {os.cpu_count()}, {platform.machine()} {platform.system()} {platform.release()}")
     print(f"communication step {h:g} s, timed blocks of {block} steps, {args.repeats} interleaved "
           f"repetitions; load average {load_before} before, {load_after} after\n")
-    head = (f"{'case':<48}{'steps':>7}  {'icpwb us/step':>20}  {'libcosim us/step':>20}  "
-            f"{'icpwb/libcosim':>15}  {'whole run':>24}")
-    print(head)
-    print(f"{'':<48}{'':>7}  {'median / p99':>20}  {'median / p99':>20}  {'median  p99':>15}  "
-          f"{'icpwb / libcosim (ratio)':>24}")
-    print("-" * len(head))
+    names = max(len(c.name) for c in todo) + 1
+    cols = [("steps", "", 6), ("icpwb us/step", "median / p99", 18), ("libcosim us/step", "median / p99", 18),
+            ("icpwb/libcosim", "median / p99", 15), ("whole run us/step", "icpwb / libcosim", 18),
+            ("first block ms", "icpwb / libcosim", 16)]
+    print(f"{'case':<{names}}" + "".join(f"  {a:>{w}}" for a, _, w in cols))
+    print(f"{'':<{names}}" + "".join(f"  {b:>{w}}" for _, b, w in cols))
+    print("-" * (names + sum(w + 2 for *_, w in cols)))
     out_cases = []
     for c in todo:
         n = setup[c.name][1]
         a, b = icpwb_t[c.name].summary(), lib_t[c.name].summary()
         ratio = {k: a[k] / b[k] for k in a}
-        print(f"{c.name:<48}{n:>7}  {a['median_us_per_step']:>9.2f} / {a['p99_us_per_step']:<8.2f}  "
-              f"{b['median_us_per_step']:>9.2f} / {b['p99_us_per_step']:<8.2f}  "
-              f"{ratio['median_us_per_step']:>6.2f} {ratio['p99_us_per_step']:>6.2f}  "
-              f"{a['run_median_us_per_step']:>7.2f} / {b['run_median_us_per_step']:<6.2f} "
-              f"({ratio['run_median_us_per_step']:.2f})")
+        cells = [(a["median_us_per_step"], a["p99_us_per_step"]), (b["median_us_per_step"], b["p99_us_per_step"]),
+                 (ratio["median_us_per_step"], ratio["p99_us_per_step"]),
+                 (a["run_median_us_per_step"], b["run_median_us_per_step"]),
+                 (a["first_block_median_ms"], b["first_block_median_ms"])]
+        print(f"{c.name:<{names}}  {n:>6}" + "".join(f"  {f'{x:.3g} / {y:.3g}':>{w}}"
+                                                    for (x, y), (*_, w) in zip(cells, cols[1:])))
         out_cases.append({"name": c.name, "steps": n, "fmus": list(c.fmus), "connections": list(c.connections),
                           "icpwb_loop": loops[c.name], "icpwb": a, "libcosim": b,
-                          "icpwb_over_libcosim": ratio, "traces": compare(c, *last[c.name])})
-    print("\ntraces (last repetition, every sample of every channel): max |icpwb - libcosim|")
+                          "icpwb_over_libcosim": ratio,
+                          "traces": compare(c, *last[c.name], jacobi.get(c.name))})
+    print("\ntraces (last repetition, every sample of every channel): max |difference|, and the "
+          "worst relative to the channel's largest |value|")
+
+    def line(what: str, d: dict, checked: bool) -> str:
+        verdict = ("round-off, met" if d["round_off"] else "NOT round-off") if checked else "not checked"
+        chans = ", ".join(f"{ch} {v:.3g}" for ch, v in d["max_abs_diff"].items())
+        return f"    {what}: worst {d['worst_rel_diff']:.2g} ({verdict})\n        {chans}"
+
     for c, o in zip(todo, out_cases):
         t = o["traces"]
-        chans = ", ".join(f"{ch} {d:.3g}" for ch, d in t["max_abs_diff"].items())
-        if t["same_scheme"]:
-            verdict = (f"Jacobi in both: worst relative {t['worst_rel_diff']:.2g} "
-                       f"({'round-off, met' if t['round_off_met'] else 'NOT round-off'})")
-        else:
-            verdict = (f"Gauss-Seidel (icpwb) against Jacobi (libcosim): worst relative "
-                       f"{t['worst_rel_diff']:.2g}, the coupling scheme's difference")
-        print(f"  {c.name}: {verdict}\n      {chans}")
+        scheme = ("a Jacobi step in both engines" if t["same_scheme"] else
+                  "Gauss-Seidel in icpwb, Jacobi in libcosim: the coupling scheme's difference")
+        print(f"  {c.name} ({scheme})")
+        print(line("icpwb - libcosim", t["icpwb_vs_libcosim"], t["same_scheme"]))
+        if "jacobi_loop_vs_libcosim" in t:
+            print(line("fmpy Jacobi loop - libcosim", t["jacobi_loop_vs_libcosim"], True))
     print(f"\nicpwb's stepping loop: {', '.join(sorted(set(loops.values())))}; threads libcosim's "
           f"execution started: {', '.join(map(str, sorted(pools, key=str)))}")
-    failed = [o["name"] for o in out_cases if o["traces"].get("round_off_met") is False]
+    failed = [o["name"] for o in out_cases if not o["traces"]["round_off_met"]]
     if failed:
         print(f"\nFAILED: the traces of {', '.join(failed)} differ by more than round-off")
     return {"python": platform.python_version(), "versions": versions, "cpus": os.cpu_count(),
