@@ -43,8 +43,9 @@ The cases:
 - with --reference-src (a clone or mirror of modelica/Reference-FMUs): BouncingBall,
   VanDerPol and Dahlquist alone, built by scripts/build_reference_fmus.sh into a scratch
   folder;
-- the built-in plant FMUs (icpwb.models_fmu.build): Motor -> Balloon -> Phantom as a
-  feed-forward chain stepped Phantom, Balloon, Motor (a Jacobi step in icpwb too);
+- the built-in plant FMUs (icpwb.models_fmu.build): Phantom -> Balloon -> Motor as a
+  feed-forward chain (ICP into the balloon's line, its load force into the motor)
+  stepped Motor, Balloon, Phantom (a Jacobi step in icpwb too);
   Balloon <-> Phantom as in scenarios/plant_only.yaml; the three-FMU plant of
   scenarios/tracking_pid.yaml with the motor current held constant.
 
@@ -395,11 +396,14 @@ def cases(ref: dict[str, Path], builtin: dict[str, Path]) -> list[Case]:
             for m, outs in built.items() if m in ref]
     plant = {"Phantom.heart_rate": 60.0}
     out += [
-        Case("Motor -> Balloon -> Phantom (feed-forward)",
-             {"Phantom": builtin["Phantom"], "Balloon": builtin["Balloon"], "Motor": builtin["Motor"]},
-             ("Motor.position -> Balloon.position", "Balloon.volume -> Phantom.balloon_volume"),
-             {"Motor.current": 0.1137, "Motor.load_force": 0.0, "Balloon.icp": 15.0}, plant,
-             ("Motor.position", "Balloon.volume", "Balloon.load_force", "Phantom.icp", "Phantom.ecg")),
+        # The beating ICP through the balloon's line into the motor's load; the piston
+        # held at 0.63 mm (the motor's position feeds nothing, so its drift is harmless).
+        Case("Phantom -> Balloon -> Motor (feed-forward)",
+             {"Motor": builtin["Motor"], "Balloon": builtin["Balloon"], "Phantom": builtin["Phantom"]},
+             ("Phantom.icp -> Balloon.icp", "Balloon.load_force -> Motor.load_force"),
+             {"Motor.current": 0.1137, "Balloon.position": 0.63, "Phantom.balloon_volume": 0.0}, plant,
+             ("Phantom.icp", "Phantom.ecg", "Balloon.volume", "Balloon.load_force", "Motor.position",
+              "Motor.velocity")),
         Case("Balloon <-> Phantom (plant_only.yaml)",
              {"Balloon": builtin["Balloon"], "Phantom": builtin["Phantom"]},
              ("Phantom.icp -> Balloon.icp", "Balloon.volume -> Phantom.balloon_volume"),
