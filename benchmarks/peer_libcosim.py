@@ -12,10 +12,12 @@ R interleaved repetitions (the engine that goes first alternates), by:
 FMU loading (unzipping, instantiation) is outside both timings. Wall time per step is
 measured per block of B steps, B = the steps in 50 ms simulated (icpwb's master runs its
 compiled loop in such blocks between two Python events; libcosim gets the same blocks):
-a block's wall time / B, the first block of each run left out (it holds libcosim's
-initialisation). The report gives the median and p99 of those over every block of every
-repetition, the median over repetitions of the whole run's wall per step and of the first
-block's wall (both with the initialisation), and the ratios icpwb / libcosim.
+each step is given its block's wall time / the block's steps, the first block of each run
+left out (it holds the initialisation). icpwb's blocks end early where a trace block
+fills (1 s of rows), so their lengths vary. The report gives the median and p99 of
+those over every step of every repetition, the median over repetitions of the whole
+run's wall per step and of the first block's wall (both with the initialisation), and
+the ratios icpwb / libcosim.
 
 Traces: every recorded channel of the last repetition, icpwb's run file against
 libcosim's observer, sample by sample on the same time grid; the largest absolute
@@ -117,7 +119,7 @@ class Case:
 class Timing:
     """One engine's timings on one case, over the repetitions."""
 
-    block_us: list[float] = field(default_factory=list)  # per step, every timed block
+    block_us: list[float] = field(default_factory=list)  # per step: its block's mean
     run_us: list[float] = field(default_factory=list)  # whole run per step, one per repetition
     first_ms: list[float] = field(default_factory=list)  # the untimed first block, one per repetition
 
@@ -134,7 +136,7 @@ class Run:
     """One run's wall per step of each timed block, whole-run wall, the first block's wall
     (from the start of the run: initialisation included), and traces by channel."""
 
-    block_us: list[float]
+    block_us: list[float]  # each step after the first block: its block's wall / its steps
     first_s: float
     run_s: float
     time: np.ndarray
@@ -207,11 +209,13 @@ def run_libcosim(case: Case, h: float, n: int, block: int) -> Run:
     t_start = perf()
     for k in range(0, n, block):
         t0 = perf()
-        if not step(min(block, n - k)):
+        m = min(block, n - k)
+        if not step(m):
             raise RuntimeError(f"libcosim failed to step {case.name} at t={k * h:g} s")
-        blocks.append((perf() - t0) / min(block, n - k) * 1e6)
         if k == 0:
             first_s = perf() - t_start
+        else:
+            blocks += [(perf() - t0) / m * 1e6] * m
     run_s = perf() - t_start
     traces, grid = {}, None
     for channel in case.record:
@@ -219,7 +223,7 @@ def run_libcosim(case: Case, h: float, n: int, block: int) -> Run:
         t_ns, values = observed(obs, si, vr, ty == VarType.INTEGER, n)
         traces[channel] = values
         grid = t_ns
-    return Run(blocks[1:], first_s, run_s, np.asarray(grid, float) * 1e-9, traces, pool)
+    return Run(blocks, first_s, run_s, np.asarray(grid, float) * 1e-9, traces, pool)
 
 
 def observed(obs, slave: int, vr: int, integer: bool, n: int) -> tuple[list[int], np.ndarray]:
@@ -354,13 +358,15 @@ def run_icpwb(loaded, run_file: Path, n: int) -> tuple[Run, str]:
     if counters["stop_reason"] != "duration":
         raise RuntimeError(f"icpwb's run ended early: {counters}")
     marks.append((t1, n))
-    blocks = [(tb - ta) / (kb - ka) * 1e6 for (ta, ka), (tb, kb) in zip(marks, marks[1:]) if kb > ka]
+    # a block's mean for each of its steps: blocks cut short by a full trace block weigh less
+    blocks = [x for (ta, ka), (tb, kb) in zip(marks[1:], marks[2:])
+              for x in [(tb - ta) / (kb - ka) * 1e6] * (kb - ka)]
     first_s = marks[1][0] - t0
     with h5py.File(run_file, "r") as f:
         traces = {c: np.asarray(f["traces"][c][:], float) for c in loaded.scenario.plant.record}
         grid = f["traces/time"][:]
     run_file.unlink()
-    return Run(blocks[1:], first_s, t1 - t0, grid, traces), counters["master_loop"]
+    return Run(blocks, first_s, t1 - t0, grid, traces), counters["master_loop"]
 
 
 # ---------------------------------------------------------------- the cases
