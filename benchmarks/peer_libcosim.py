@@ -1,4 +1,4 @@
-"""icpwb's master against libcosim (DNV's OSP engine, through libcosimpy) on the same FMUs.
+"""icpwb's master against libcosim (Open Simulation Platform, via libcosimpy) on the same FMUs.
 
 Each case is a plant of FMI 2.0 Co-Simulation FMUs with constant inputs and parameters,
 stepped over the same simulated time at the same communication step, in one process,
@@ -457,13 +457,29 @@ def select(todo: list[Case], wanted: list[str]) -> list[Case]:
         hits = [c for c in todo if c.name == w] or [c for c in todo if c.name.startswith(w)]
         if len(hits) != 1:
             raise SystemExit(f"--only: '{w}' names {'no' if not hits else 'more than one'} case of: "
-                             + "; ".join(c.name for c in todo))
+                             + "; ".join(c.name for c in todo)
+                             + f" ({', '.join(BUILT_REFERENCE)} need --reference-src)")
         picked += [c for c in hits if c not in picked]
     return [c for c in todo if c in picked]
 
 
 def loadavg() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """File descriptor 1 onto 2 for the block: libcosim logs to the C library's stdout."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        with contextlib.redirect_stdout(sys.stderr):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -485,7 +501,7 @@ def main(argv: list[str] | None = None) -> None:
         ap.error(f"--step {args.step!r} is not a whole number of nanoseconds (libcosim's clock)")
     require_libcosim()
     if args.json == "-":
-        with contextlib.redirect_stdout(sys.stderr):
+        with stdout_to_stderr():
             data = report(args)
         print(json.dumps(data, indent=2))
     else:
