@@ -66,3 +66,30 @@ def test_same_scheme_only_when_every_source_steps_after_its_destination():
     feedback = ["A.y -> B.u", "B.y -> A.u"]
     assert not case("AB", feedback).jacobi and not case("BA", feedback).jacobi
     assert case("CBA", chain).links == [("A", "y", "B", "u"), ("B", "y", "C", "u")]
+
+
+def test_jacobi_loop_is_the_masters_step_where_the_schemes_agree(fmu_dir, tmp_path):
+    # The loop that stands in for libcosim's step on the coupled plants: on the
+    # feed-forward chain (a Jacobi step in the master too) it must give the master's
+    # traces; on plant_only's feedback loop (Gauss-Seidel in the master) it must not.
+    import numpy as np
+
+    from icpwb.cosim.config.scenario import parse_scenario
+
+    mod = load()
+    plant = {m: fmu_dir / f"{m}.fmu" for m in ("Motor", "Balloon", "Phantom")}
+    by_name = {c.name.split(" (")[0]: c for c in mod.cases(mod.reference_fmus(None, tmp_path), plant)}
+    h, n = 0.001, 500
+    for name, same in (("Phantom -> Balloon -> Motor", True), ("Balloon <-> Phantom", False)):
+        case = by_name[name]
+        assert case.jacobi is same
+        loaded = parse_scenario(mod.scenario(case, n * h, h), "peer", tmp_path)
+        run, _ = mod.run_icpwb(loaded, tmp_path / "run.h5", n)
+        loop = mod.jacobi_loop(case, h, n, tmp_path)
+        assert np.allclose(run.time, np.arange(n + 1) * h, rtol=0, atol=1e-12)
+        worst = max(float(np.max(np.abs(run.traces[c] - loop[c])) / np.max(np.abs(loop[c])))
+                    for c in case.record)
+        if same:
+            assert worst <= mod.ROUND_OFF, (name, worst)
+        else:
+            assert worst > 1e-5, (name, worst)  # one step of coupling delay on the ICP
