@@ -27,15 +27,15 @@ plant's order (Gauss-Seidel): an input whose source is stepped earlier sees the 
 of the same step. A case in which every connection runs from an FMU stepped later to one
 stepped earlier is a Jacobi step in both engines, and the traces must agree to round-off
 (relative 1e-9 of the channel's largest value, checked). In the others the difference
-is the coupling scheme's, O(h), and is shown, not checked; there a third trace, untimed,
-checks that libcosim's is the Jacobi step's: fmpy FMU2Slaves driven as libcosim's
-fixed-step algorithm drives its slaves (`jacobi_loop`), which must agree with libcosim
-to round-off. A failed check prints FAILED and ends with exit status 1. Round-off
+is the coupling scheme's, which shrinks with h, and is shown, not checked; there a third
+trace, untimed, checks that libcosim's is the Jacobi step's: fmpy FMU2Slaves driven
+as libcosim's fixed-step algorithm drives its slaves (`jacobi_loop`), which must agree
+with libcosim to round-off. A failed check prints FAILED and ends with exit status 1. Round-off
 remains where an FMU uses the time: libcosim counts it in integer nanoseconds and hands
-the FMU k*10^6 ns / 10^9, icpwb k*h, which differ in the last bit at some steps.
+the FMU (k * h in ns) / 10^9, icpwb k*h, which differ in the last bit at some steps.
 
-libcosim's fixed-step execution starts a pool of worker threads (cores - 1) and hands
-every step's doStep calls to it; the report gives the count. Its FMI Library logs
+libcosim's fixed-step algorithm steps its simulators in parallel on a thread pool; the
+report gives the threads its execution started. Its FMI Library logs
 "Start attribute is required ..." for the Reference FMUs' independent `time` variable,
 and skips Feedthrough's Enumeration variables; both load and run.
 
