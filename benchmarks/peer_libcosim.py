@@ -30,9 +30,10 @@ stepped earlier is a Jacobi step in both engines, and the traces must agree to r
 is the coupling scheme's, which shrinks with h, and is shown, not checked; there a third
 trace, untimed, checks that libcosim's is the Jacobi step's: fmpy FMU2Slaves driven
 as libcosim's fixed-step algorithm drives its slaves (`jacobi_loop`), which must agree
-with libcosim to round-off. A failed check prints FAILED and ends with exit status 1. Round-off
-remains where an FMU uses the time: libcosim counts it in integer nanoseconds and hands
-the FMU (k * h in ns) / 10^9, icpwb k*h, which differ in the last bit at some steps.
+with libcosim to round-off. A failed check prints FAILED and ends with exit status 1.
+Round-off remains where an FMU uses the time: libcosim counts it in integer nanoseconds
+and hands the FMU (k * h in ns) / 10^9, icpwb k*h, which differ in the last bit at some
+steps.
 
 libcosim's fixed-step algorithm steps its simulators in parallel on a thread pool; the
 report gives the threads its execution started. Its FMI Library logs
