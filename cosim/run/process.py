@@ -9,7 +9,11 @@ path:
 
 - `ForkserverLauncher` forks the child from a multiprocessing forkserver that has the
   workbench preloaded (one per process, started with the first child; a child then
-  costs milliseconds);
+  costs milliseconds). The server starts with SIGINT, SIGTERM and SIGHUP blocked, so a
+  signal to the terminal's process group (Ctrl-C, `kill -- -PGID`, a hang-up) reaches
+  only the parent, which stops its runs; the server and multiprocessing's resource
+  tracker are ended and reaped when the parent exits (`stop_forkserver`), so none is
+  left behind, alive or defunct;
 - `InterpreterLauncher` starts a fresh interpreter: inside daemonic processes (Dask's
   nanny workers may not have multiprocessing children) and where there is no forkserver.
 
@@ -21,6 +25,7 @@ may crash on unload).
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import json
 import mmap
@@ -42,6 +47,8 @@ import numpy as np
 from icpwb.cosim.step.master import HB_OTHER
 
 EXIT_INTERRUPTED = 130
+# What a terminal or a service manager sends a whole process group.
+GROUP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 # ------------------------------------------------------------------ heartbeat
@@ -162,6 +169,7 @@ class ForkserverLauncher:
                 from icpwb.cosim.plugins import own_plugin_modules
 
                 ctx = mp.get_context("forkserver")
+                atexit.register(stop_forkserver)
                 # The workbench's own controllers and learners too (about 0.6 s of imports):
                 # once per forkserver instead of once per run of a sweep.
                 ctx.set_forkserver_preload(_PRELOAD + own_plugin_modules())
@@ -186,8 +194,71 @@ class ForkserverLauncher:
         # `env` reaches the child over the link: it is forked with the server's.
         proc = self.context().Process(target=_forked_entry, name=f"icpwb-{name}", daemon=False,
                                       args=(_FdForChild(link_fd), _FdForChild(heartbeat_fd)))
-        proc.start()
+        # The server and the resource tracker, when this start launches them, inherit
+        # this thread's signal mask: blocked, a group's Ctrl-C cannot kill the server
+        # while it preloads (its runs would fail with "EOFError"), nor a group's SIGTERM
+        # later (multiprocessing then gives its running children exit code 255 at once).
+        # Its children unblock them (`_detach`).
+        from multiprocessing import resource_tracker
+
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, GROUP_SIGNALS)
+        try:
+            # Launching the tracker unblocks SIGINT and SIGTERM afterwards: first, then
+            # block again for the server.
+            resource_tracker.ensure_running()
+            signal.pthread_sigmask(signal.SIG_BLOCK, GROUP_SIGNALS)
+            proc.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
         return _ForkedProcess(proc)
+
+
+def _reap(pid: int, timeout_s: float) -> None:
+    """Wait up to `timeout_s` for our child `pid` to exit, SIGKILL it after that; reaped."""
+    deadline = time.monotonic() + timeout_s
+    try:
+        while os.waitpid(pid, os.WNOHANG)[0] == 0:
+            if time.monotonic() >= deadline:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                return
+            time.sleep(0.005)
+    except (ChildProcessError, ProcessLookupError):  # reaped already
+        pass
+
+
+def stop_forkserver(timeout_s: float = 5.0) -> None:
+    """End and reap this process's forkserver, then multiprocessing's resource tracker
+    (each ends at the EOF of its pipe from us; SIGKILLed if not within `timeout_s`).
+    Registered at exit with the first forkserver context: a helper that outlived us
+    would be re-parented and sit defunct until init reaps it. A later child starts
+    a new server."""
+    from multiprocessing import forkserver, resource_tracker, util
+
+    server = getattr(forkserver, "_forkserver", None)
+    if server is not None and getattr(server, "_forkserver_pid", None) is not None:
+        with server._lock:
+            pid, alive = server._forkserver_pid, server._forkserver_alive_fd
+            address = server._forkserver_address
+            server._forkserver_pid = server._forkserver_alive_fd = None
+            server._forkserver_address = None
+            if alive is not None:
+                os.close(alive)
+            _reap(pid, timeout_s)
+            if address and not util.is_abstract_socket_namespace(address):
+                try:
+                    os.unlink(address)
+                except OSError:
+                    pass
+    tracker = getattr(resource_tracker, "_resource_tracker", None)
+    if tracker is not None and getattr(tracker, "_fd", None) is not None:
+        with tracker._lock:
+            fd, pid = tracker._fd, tracker._pid
+            tracker._fd = tracker._pid = None
+            if fd is not None:
+                os.close(fd)
+            if pid is not None:
+                _reap(pid, timeout_s)
 
 
 class _Interpreter:
@@ -391,6 +462,9 @@ def _detach(parent_pid: int) -> None:
         os.setsid()
     except OSError:  # already a session leader (the interpreter launcher does it)
         pass
+    # Forked by a server that blocks them: a run stops on a forwarded signal. One sent
+    # to the parent's group before the setsid above is delivered now, as it would be.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, GROUP_SIGNALS)
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
