@@ -1,8 +1,8 @@
-"""A terminal's Ctrl-C, or a SIGTERM, sent to the whole process group of `icpwb batch` or
-`icpwb run` (the CLI started from a shell, in its own session): exit 130, every run ends
-`interrupted`, `cancelled` or `complete` (its file saying the same), and at the moment the
-CLI has exited no process it started is left, alive or defunct: not its forkserver, not
-multiprocessing's resource tracker, not a run.
+"""A terminal's Ctrl-C or hang-up, or a SIGTERM, sent to the whole process group of
+`icpwb batch` or `icpwb run` (the CLI started from a shell, in its own session): exit
+130, every run ends `interrupted`, `cancelled` or `complete` (its file saying the same),
+and at the moment the CLI has exited no process it started is left, alive or defunct:
+not its forkserver, not multiprocessing's resource tracker, not a run.
 
 The CLI is left unreaped (waitid WNOWAIT) while the process table is read: a helper that
 outlived it would show there, re-parented to init, alive or defunct."""
@@ -84,6 +84,7 @@ def ran(out: Path, name: str) -> str | None:
 CASES = {
     # name: (command, jobs, signal, when)
     "batch-jobs2-ctrl-c-while-both-step": ("batch", 2, signal.SIGINT, "stepping"),
+    "batch-jobs2-hang-up-while-both-step": ("batch", 2, signal.SIGHUP, "stepping"),
     "batch-jobs1-sigterm-while-the-forkserver-preloads": ("batch", 1, signal.SIGTERM, "preloading"),
     "batch-jobs1-ctrl-c-as-the-second-run-starts": ("batch", 1, signal.SIGINT, "second"),
     "run-sigterm-while-stepping": ("run", 1, signal.SIGTERM, "stepping"),
@@ -134,7 +135,7 @@ def test_a_signal_to_the_process_group_leaves_no_process(fmu_dir, tmp_path, case
         if when == "second":
             assert statuses["a"] == "complete"
         if when == "stepping":  # each stopped cleanly, closing its own file, none killed
-            reason = "interrupted by Ctrl-C" if sig == signal.SIGINT else "terminated by SIGTERM"
+            reason = "interrupted by Ctrl-C" if sig == signal.SIGINT else f"terminated by {sig.name}"
             for p in paths[:jobs]:
                 summary = json.loads((out / p.stem / "summary.json").read_text())
                 assert summary["status"] == "interrupted" and summary["error"] == reason, summary["error"]

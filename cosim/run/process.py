@@ -45,10 +45,9 @@ from typing import Protocol
 import numpy as np
 
 from icpwb.cosim.step.master import HB_OTHER
+from .stopping import STOP_SIGNALS
 
 EXIT_INTERRUPTED = 130
-# What a terminal or a service manager sends a whole process group.
-GROUP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
 
 
 # ------------------------------------------------------------------ heartbeat
@@ -201,12 +200,12 @@ class ForkserverLauncher:
         # Its children unblock them (`_detach`).
         from multiprocessing import resource_tracker
 
-        previous = signal.pthread_sigmask(signal.SIG_BLOCK, GROUP_SIGNALS)
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
         try:
             # Launching the tracker unblocks SIGINT and SIGTERM afterwards: first, then
             # block again for the server.
             resource_tracker.ensure_running()
-            signal.pthread_sigmask(signal.SIG_BLOCK, GROUP_SIGNALS)
+            signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
             proc.start()
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, previous)
@@ -464,7 +463,7 @@ def _detach(parent_pid: int) -> None:
         pass
     # Forked by a server that blocks them: a run stops on a forwarded signal. One sent
     # to the parent's group before the setsid above is delivered now, as it would be.
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, GROUP_SIGNALS)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)

@@ -181,7 +181,7 @@ def write_summary(path: Path, summary: dict) -> dict:
 
 
 class _Signals(SignalTrap):
-    """Ctrl-C and SIGTERM set a stop flag that the master polls; a second Ctrl-C raises
+    """Ctrl-C, SIGTERM and SIGHUP set a stop flag that the master polls; a second Ctrl-C raises
     at once. Outside the main thread (e.g. a Dask worker) signals are left alone."""
 
     def __init__(self) -> None:
@@ -191,7 +191,8 @@ class _Signals(SignalTrap):
     def _handle(self, signum: int) -> None:
         if signum == signal.SIGINT and self.flag.reason is not None:
             raise KeyboardInterrupt
-        self.flag.reason = "interrupted by Ctrl-C" if signum == signal.SIGINT else "terminated by SIGTERM"
+        self.flag.reason = ("interrupted by Ctrl-C" if signum == signal.SIGINT
+                            else f"terminated by {signal.Signals(signum).name}")
         if signum == signal.SIGTERM and parent_gone():
             self.flag.reason = "its supervisor died (SIGTERM from the kernel): stopped at once"
 

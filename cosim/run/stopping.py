@@ -1,4 +1,4 @@
-"""SIGINT and SIGTERM turned into a callback for the time of a `with` block.
+"""SIGINT, SIGTERM and SIGHUP turned into a callback for the time of a `with` block.
 
 Signals are only caught in the main thread (elsewhere, e.g. in a Dask worker, they are
 left alone), and the previous handlers come back at the end of the block.
@@ -9,12 +9,15 @@ import signal
 import threading
 from collections.abc import Callable
 
+# What a terminal (Ctrl-C, a hang-up) or a service manager sends a whole process group.
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
 
 class SignalTrap:
-    """`with SignalTrap(on_signal):` calls on_signal(signum) for SIGINT and SIGTERM.
+    """`with SignalTrap(on_signal):` calls on_signal(signum) for STOP_SIGNALS.
 
     keep_ignored: a signal that is ignored when the block starts (Ctrl-C of a background
-    job) stays ignored."""
+    job, a hang-up under nohup) stays ignored."""
 
     def __init__(self, on_signal: Callable[[int], None], keep_ignored: bool = True):
         self.on_signal, self.keep_ignored = on_signal, keep_ignored
@@ -22,7 +25,7 @@ class SignalTrap:
 
     def __enter__(self) -> "SignalTrap":
         if threading.current_thread() is threading.main_thread():
-            for sig in (signal.SIGINT, signal.SIGTERM):
+            for sig in STOP_SIGNALS:
                 if self.keep_ignored and signal.getsignal(sig) is signal.SIG_IGN:
                     continue
                 try:
