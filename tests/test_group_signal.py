@@ -145,3 +145,30 @@ def test_a_signal_to_the_process_group_leaves_no_process(fmu_dir, tmp_path, case
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         kill_all(processes_with_env(marker))
+
+
+def test_a_killed_forkserver_lets_its_run_stop_and_close_its_file(fmu_dir, tmp_path):
+    """The server SIGKILLed under a stepping run (the OOM killer, a stray `kill -9`): the
+    run gets its death signal and closes its file itself; multiprocessing's exit code
+    255 (given at once when the server dies) is not taken for the run's end."""
+    path = write(PACED, tmp_path / "a.yaml", duration=600.0)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(TESTS), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.Popen([sys.executable, "-m", "icpwb.cosim.cli", "run", str(path), "--out",
+                             str(tmp_path / "out")], cwd=tmp_path, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    h5 = tmp_path / "out" / "a" / "run.h5"
+    try:
+        assert wait_until(lambda: samples(h5) >= 5000, 120, interval=0.05)
+        (server,) = [int(line.split()[0]) for line in session_left(proc.pid)
+                     if f"ppid={proc.pid} " in line and "multiprocessing.forkserver" in line]
+        os.kill(server, signal.SIGKILL)
+        out, err = proc.communicate(timeout=60)
+        summary = json.loads((h5.parent / "summary.json").read_text())
+        assert (summary["status"], run_status(h5)) == ("interrupted", "interrupted"), err
+        assert summary["error"] == "its forkserver died (SIGTERM from the kernel): stopped at once"
+        assert "supervisor" not in summary  # the run's own record, not a post-mortem
+        assert "255" not in err and proc.returncode == 130, err
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()

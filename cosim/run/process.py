@@ -31,6 +31,7 @@ import json
 import mmap
 import os
 import pickle
+import select
 import signal
 import socket
 import subprocess
@@ -40,6 +41,7 @@ import threading
 import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection, wait
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -133,18 +135,39 @@ def _inherited_fd(dup) -> int:
 
 
 class _ForkedProcess:
+    """A forkserver child. multiprocessing learns its exit from the server, and gives 255
+    at once for every child when the server dies; such a child runs on (stopping on its
+    death signal, closing its file), so a pidfd tells when it has really exited."""
+
     def __init__(self, proc) -> None:
         self.proc, self.pid = proc, proc.pid
+        try:
+            self._pidfd: int | None = os.pidfd_open(proc.pid)
+        except (AttributeError, OSError):  # no pidfds here, or it has exited already
+            self._pidfd = None
+
+    def _still_running(self, timeout: float | None = 0.0) -> bool:
+        if self._pidfd is None:
+            return False
+        return not select.select([self._pidfd], [], [], timeout)[0]
 
     def poll(self) -> int | None:
-        return self.proc.exitcode
+        code = self.proc.exitcode
+        return None if code is not None and self._still_running() else code
 
     def wait(self, timeout: float | None) -> None:
+        t0 = time.monotonic()
         self.proc.join(timeout)
+        if self.proc.exitcode is not None:  # from the server: also when it died
+            self._still_running(None if timeout is None else
+                                max(0.0, timeout - (time.monotonic() - t0)))
 
     def close(self) -> None:
         if self.proc.exitcode is not None:
             self.proc.close()
+        if self._pidfd is not None:
+            os.close(self._pidfd)
+            self._pidfd = None
 
 
 # What a run imports, loaded once in the forkserver (never "__main__": a user script stays unrun).
@@ -321,7 +344,7 @@ class Child:
     def __init__(self, target: Callable, job: dict, env: dict | None = None,
                  how: Launcher | None = None) -> None:
         where = {"sys_path": list(sys.path), "env": dict(os.environ, **(env or {})),
-                 "cwd": os.getcwd()}
+                 "cwd": os.getcwd(), "supervisor": os.getpid()}
         self.heartbeat = Heartbeat()
         ours, theirs = socket.socketpair()
         self.link: Connection | None = Connection(ours.detach())
@@ -445,11 +468,35 @@ def _forked_entry(link: int, heartbeat: int) -> None:
 
 ORPHAN_GRACE_S = 2.0  # a run whose supervisor died stops cleanly within this, or is ended
 _PARENT: int | None = None  # in a child: the process that started it
+_SUPERVISOR: int | None = None  # in a child: the process that watches it (the same, or not)
 
 
 def parent_gone() -> bool:
     """In a supervised child: True once the process that started it has died."""
     return _PARENT is not None and os.getppid() != _PARENT
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie is dead
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def parent_death() -> str | None:
+    """In a supervised child whose parent has died, which one: 'its supervisor', or 'its
+    forkserver' when the supervisor lives on; None while the parent lives."""
+    if not parent_gone():
+        return None
+    if _SUPERVISOR not in (None, _PARENT) and _running(_SUPERVISOR):
+        return "its forkserver"
+    return "its supervisor"
 
 
 def _detach(parent_pid: int) -> None:
@@ -495,6 +542,8 @@ def _orphan_watch(parent_pid: int, grace_s: float = ORPHAN_GRACE_S) -> None:
 
 def _child(where: dict, link: Connection, heartbeat_fd: int, parent_pid: int) -> None:
     """The child process: one job, its outcome sent back, then os._exit."""
+    global _SUPERVISOR
+    _SUPERVISOR = where.get("supervisor")
     _detach(parent_pid)
     os.set_inheritable(link.fileno(), False)  # not for the FMUs' own children
     hb = Heartbeat.attach(heartbeat_fd)

@@ -35,7 +35,7 @@ from icpwb.cosim.plugins import (
 from icpwb.cosim.results.recorder import OutputError, Recorder, write_json_atomic
 from icpwb.cosim.config.scenario import Loaded, ScenarioError, parse_scenario
 from .preflight import Checked, import_controller_class, preflight
-from .process import parent_gone
+from .process import parent_death
 from .stopping import SignalTrap
 
 PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic",
@@ -193,8 +193,9 @@ class _Signals(SignalTrap):
             raise KeyboardInterrupt
         self.flag.reason = ("interrupted by Ctrl-C" if signum == signal.SIGINT
                             else f"terminated by {signal.Signals(signum).name}")
-        if signum == signal.SIGTERM and parent_gone():
-            self.flag.reason = "its supervisor died (SIGTERM from the kernel): stopped at once"
+        gone = parent_death() if signum == signal.SIGTERM else None
+        if gone:
+            self.flag.reason = f"{gone} died (SIGTERM from the kernel): stopped at once"
 
 
 def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
