@@ -28,6 +28,7 @@ from __future__ import annotations
 import atexit
 import ctypes
 import json
+import math
 import mmap
 import os
 import pickle
@@ -147,9 +148,12 @@ class _ForkedProcess:
             self._pidfd = None
 
     def _still_running(self, timeout: float | None = 0.0) -> bool:
+        """Whether it has not exited within `timeout` s (None: wait for its exit)."""
         if self._pidfd is None:
             return False
-        return not select.select([self._pidfd], [], [], timeout)[0]
+        poller = select.poll()  # not select(): a batch may hold descriptors past 1024
+        poller.register(self._pidfd, select.POLLIN)
+        return not poller.poll(None if timeout is None else int(math.ceil(timeout * 1000)))
 
     def poll(self) -> int | None:
         code = self.proc.exitcode
