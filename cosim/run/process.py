@@ -9,7 +9,11 @@ path:
 
 - `ForkserverLauncher` forks the child from a multiprocessing forkserver that has the
   workbench preloaded (one per process, started with the first child; a child then
-  costs milliseconds);
+  costs milliseconds). The server starts with SIGINT, SIGTERM and SIGHUP blocked, so a
+  signal to the terminal's process group (Ctrl-C, `kill -- -PGID`, a hang-up) reaches
+  only the parent, which stops its runs; the server and multiprocessing's resource
+  tracker are ended and reaped when the parent exits (`stop_forkserver`), so none is
+  left behind, alive or defunct;
 - `InterpreterLauncher` starts a fresh interpreter: inside daemonic processes (Dask's
   nanny workers may not have multiprocessing children) and where there is no forkserver.
 
@@ -21,11 +25,14 @@ may crash on unload).
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import json
+import math
 import mmap
 import os
 import pickle
+import select
 import signal
 import socket
 import subprocess
@@ -35,11 +42,13 @@ import threading
 import time
 from collections.abc import Callable
 from multiprocessing.connection import Connection, wait
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
 from icpwb.cosim.step.master import HB_OTHER
+from .stopping import STOP_SIGNALS
 
 EXIT_INTERRUPTED = 130
 
@@ -127,18 +136,42 @@ def _inherited_fd(dup) -> int:
 
 
 class _ForkedProcess:
+    """A forkserver child. multiprocessing learns its exit from the server, and gives 255
+    at once for every child when the server dies; such a child runs on (stopping on its
+    death signal, closing its file), so a pidfd tells when it has really exited."""
+
     def __init__(self, proc) -> None:
         self.proc, self.pid = proc, proc.pid
+        try:
+            self._pidfd: int | None = os.pidfd_open(proc.pid)
+        except (AttributeError, OSError):  # no pidfds here, or it has exited already
+            self._pidfd = None
+
+    def _still_running(self, timeout: float | None = 0.0) -> bool:
+        """Whether it has not exited within `timeout` s (None: wait for its exit)."""
+        if self._pidfd is None:
+            return False
+        poller = select.poll()  # not select(): a batch may hold descriptors past 1024
+        poller.register(self._pidfd, select.POLLIN)
+        return not poller.poll(None if timeout is None else int(math.ceil(timeout * 1000)))
 
     def poll(self) -> int | None:
-        return self.proc.exitcode
+        code = self.proc.exitcode
+        return None if code is not None and self._still_running() else code
 
     def wait(self, timeout: float | None) -> None:
+        t0 = time.monotonic()
         self.proc.join(timeout)
+        if self.proc.exitcode is not None:  # from the server: also when it died
+            self._still_running(None if timeout is None else
+                                max(0.0, timeout - (time.monotonic() - t0)))
 
     def close(self) -> None:
         if self.proc.exitcode is not None:
             self.proc.close()
+        if self._pidfd is not None:
+            os.close(self._pidfd)
+            self._pidfd = None
 
 
 # What a run imports, loaded once in the forkserver (never "__main__": a user script stays unrun).
@@ -162,6 +195,7 @@ class ForkserverLauncher:
                 from icpwb.cosim.plugins import own_plugin_modules
 
                 ctx = mp.get_context("forkserver")
+                atexit.register(stop_forkserver)
                 # The workbench's own controllers and learners too (about 0.6 s of imports):
                 # once per forkserver instead of once per run of a sweep.
                 ctx.set_forkserver_preload(_PRELOAD + own_plugin_modules())
@@ -186,8 +220,71 @@ class ForkserverLauncher:
         # `env` reaches the child over the link: it is forked with the server's.
         proc = self.context().Process(target=_forked_entry, name=f"icpwb-{name}", daemon=False,
                                       args=(_FdForChild(link_fd), _FdForChild(heartbeat_fd)))
-        proc.start()
+        # The server and the resource tracker, when this start launches them, inherit
+        # this thread's signal mask: blocked, a group's Ctrl-C cannot kill the server
+        # while it preloads (its runs would fail with "EOFError"), nor a group's SIGTERM
+        # later (multiprocessing then gives its running children exit code 255 at once).
+        # Its children unblock them (`_detach`).
+        from multiprocessing import resource_tracker
+
+        previous = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            # Launching the tracker unblocks SIGINT and SIGTERM afterwards: first, then
+            # block again for the server.
+            resource_tracker.ensure_running()
+            signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+            proc.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, previous)
         return _ForkedProcess(proc)
+
+
+def _reap(pid: int, timeout_s: float) -> None:
+    """Wait up to `timeout_s` for our child `pid` to exit, SIGKILL it after that; reaped."""
+    deadline = time.monotonic() + timeout_s
+    try:
+        while os.waitpid(pid, os.WNOHANG)[0] == 0:
+            if time.monotonic() >= deadline:
+                os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                return
+            time.sleep(0.005)
+    except (ChildProcessError, ProcessLookupError):  # reaped already
+        pass
+
+
+def stop_forkserver(timeout_s: float = 5.0) -> None:
+    """End and reap this process's forkserver, then multiprocessing's resource tracker
+    (each ends at the EOF of its pipe from us; SIGKILLed if not within `timeout_s`).
+    Registered at exit with the first forkserver context: a helper that outlived us
+    would be re-parented and sit defunct until init reaps it. A later child starts
+    a new server."""
+    from multiprocessing import forkserver, resource_tracker, util
+
+    server = getattr(forkserver, "_forkserver", None)
+    if server is not None and getattr(server, "_forkserver_pid", None) is not None:
+        with server._lock:
+            pid, alive = server._forkserver_pid, server._forkserver_alive_fd
+            address = server._forkserver_address
+            server._forkserver_pid = server._forkserver_alive_fd = None
+            server._forkserver_address = None
+            if alive is not None:
+                os.close(alive)
+            _reap(pid, timeout_s)
+            if address and not util.is_abstract_socket_namespace(address):
+                try:
+                    os.unlink(address)
+                except OSError:
+                    pass
+    tracker = getattr(resource_tracker, "_resource_tracker", None)
+    if tracker is not None and getattr(tracker, "_fd", None) is not None:
+        with tracker._lock:
+            fd, pid = tracker._fd, tracker._pid
+            tracker._fd = tracker._pid = None
+            if fd is not None:
+                os.close(fd)
+            if pid is not None:
+                _reap(pid, timeout_s)
 
 
 class _Interpreter:
@@ -251,7 +348,7 @@ class Child:
     def __init__(self, target: Callable, job: dict, env: dict | None = None,
                  how: Launcher | None = None) -> None:
         where = {"sys_path": list(sys.path), "env": dict(os.environ, **(env or {})),
-                 "cwd": os.getcwd()}
+                 "cwd": os.getcwd(), "supervisor": os.getpid()}
         self.heartbeat = Heartbeat()
         ours, theirs = socket.socketpair()
         self.link: Connection | None = Connection(ours.detach())
@@ -375,11 +472,35 @@ def _forked_entry(link: int, heartbeat: int) -> None:
 
 ORPHAN_GRACE_S = 2.0  # a run whose supervisor died stops cleanly within this, or is ended
 _PARENT: int | None = None  # in a child: the process that started it
+_SUPERVISOR: int | None = None  # in a child: the process that watches it (the same, or not)
 
 
 def parent_gone() -> bool:
     """In a supervised child: True once the process that started it has died."""
     return _PARENT is not None and os.getppid() != _PARENT
+
+
+def _running(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie is dead
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def parent_death() -> str | None:
+    """In a supervised child whose parent has died, which one: 'its supervisor', or 'its
+    forkserver' when the supervisor lives on; None while the parent lives."""
+    if not parent_gone():
+        return None
+    if _SUPERVISOR not in (None, _PARENT) and _running(_SUPERVISOR):
+        return "its forkserver"
+    return "its supervisor"
 
 
 def _detach(parent_pid: int) -> None:
@@ -391,6 +512,9 @@ def _detach(parent_pid: int) -> None:
         os.setsid()
     except OSError:  # already a session leader (the interpreter launcher does it)
         pass
+    # Forked by a server that blocks them: a run stops on a forwarded signal. One sent
+    # to the parent's group before the setsid above is delivered now, as it would be.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     if sys.platform.startswith("linux"):
         try:
             libc = ctypes.CDLL(None, use_errno=True)
@@ -422,6 +546,8 @@ def _orphan_watch(parent_pid: int, grace_s: float = ORPHAN_GRACE_S) -> None:
 
 def _child(where: dict, link: Connection, heartbeat_fd: int, parent_pid: int) -> None:
     """The child process: one job, its outcome sent back, then os._exit."""
+    global _SUPERVISOR
+    _SUPERVISOR = where.get("supervisor")
     _detach(parent_pid)
     os.set_inheritable(link.fileno(), False)  # not for the FMUs' own children
     hb = Heartbeat.attach(heartbeat_fd)

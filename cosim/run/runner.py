@@ -35,7 +35,7 @@ from icpwb.cosim.plugins import (
 from icpwb.cosim.results.recorder import OutputError, Recorder, write_json_atomic
 from icpwb.cosim.config.scenario import Loaded, ScenarioError, parse_scenario
 from .preflight import Checked, import_controller_class, preflight
-from .process import parent_gone
+from .process import parent_death
 from .stopping import SignalTrap
 
 PACKAGES = ("icp-workbench", "numpy", "scipy", "fmpy", "casadi", "pymoca", "h5py", "pydantic",
@@ -181,7 +181,7 @@ def write_summary(path: Path, summary: dict) -> dict:
 
 
 class _Signals(SignalTrap):
-    """Ctrl-C and SIGTERM set a stop flag that the master polls; a second Ctrl-C raises
+    """Ctrl-C, SIGTERM and SIGHUP set a stop flag that the master polls; a second Ctrl-C raises
     at once. Outside the main thread (e.g. a Dask worker) signals are left alone."""
 
     def __init__(self) -> None:
@@ -191,9 +191,11 @@ class _Signals(SignalTrap):
     def _handle(self, signum: int) -> None:
         if signum == signal.SIGINT and self.flag.reason is not None:
             raise KeyboardInterrupt
-        self.flag.reason = "interrupted by Ctrl-C" if signum == signal.SIGINT else "terminated by SIGTERM"
-        if signum == signal.SIGTERM and parent_gone():
-            self.flag.reason = "its supervisor died (SIGTERM from the kernel): stopped at once"
+        self.flag.reason = ("interrupted by Ctrl-C" if signum == signal.SIGINT
+                            else f"terminated by {signal.Signals(signum).name}")
+        gone = parent_death() if signum == signal.SIGTERM else None
+        if gone:
+            self.flag.reason = f"{gone} died (SIGTERM from the kernel): stopped at once"
 
 
 def run_scenario(loaded: Loaded, out_dir: Path | None = None, progress=None,
