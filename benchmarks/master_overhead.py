@@ -232,15 +232,23 @@ def main(argv: list[str] | None = None) -> None:
     args = ap.parse_args(argv)
     if args.repeats < 1 or not args.duration > 0:
         ap.error("--repeats must be >= 1 and --duration > 0")
+    emit_json(args, report)
+
+
+def emit_json(args: argparse.Namespace, report: Callable[[argparse.Namespace], dict],
+              quiet: Callable = lambda: contextlib.redirect_stdout(sys.stderr)) -> dict:
+    """report(args), printed as it goes; with `--json -` its prints go to stderr (`quiet`)
+    and the JSON alone to stdout, with `--json PATH` the JSON to PATH. Returns the data."""
     if args.json == "-":
-        with contextlib.redirect_stdout(sys.stderr):
+        with quiet():
             data = report(args)
         print(json.dumps(data, indent=2))
-    else:
-        data = report(args)
-        if args.json:
-            Path(args.json).write_text(json.dumps(data, indent=2) + "\n")
-            print(f"wrote {args.json}")
+        return data
+    data = report(args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(data, indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return data
 
 
 def report(args: argparse.Namespace) -> dict:

@@ -62,7 +62,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import platform
 import statistics
@@ -76,6 +75,9 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from master_overhead import emit_json  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 REFERENCE = ROOT / "tests" / "data" / "reference_fmus"
@@ -501,15 +503,7 @@ def main(argv: list[str] | None = None) -> None:
     if abs(args.step * 1e9 - round(args.step * 1e9)) > 1e-6:
         ap.error(f"--step {args.step!r} is not a whole number of nanoseconds (libcosim's clock)")
     require_libcosim()
-    if args.json == "-":
-        with stdout_to_stderr():
-            data = report(args)
-        print(json.dumps(data, indent=2))
-    else:
-        data = report(args)
-        if args.json:
-            Path(args.json).write_text(json.dumps(data, indent=2) + "\n")
-            print(f"wrote {args.json}")
+    data = emit_json(args, report, stdout_to_stderr)
     if not data["traces_agree"]:
         sys.exit(1)
 
