@@ -174,6 +174,62 @@ def processes_with_env(marker: str) -> list[int]:
     return found
 
 
+def process_tree(pid: int) -> list[int]:
+    """`pid` and every process below it (from /proc), parents first: e.g. the CLI, its
+    forkserver and the run."""
+    parents: dict[int, list[int]] = {}
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+        except (OSError, ValueError):
+            continue  # not a process, or gone
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        parents.setdefault(ppid, []).append(int(entry.name))
+    tree, todo = [], [pid]
+    while todo:
+        tree.append(todo.pop(0))
+        todo += parents.get(tree[-1], [])
+    return tree
+
+
+def _state(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return "gone"
+
+
+def freeze(pid: int, timeout: float = 30.0) -> list[int]:
+    """SIGSTOP the process tree of `pid` and return it once every process in it is stopped
+    (kill() only queues the signal: a process on another core runs on for a moment).
+    While frozen nothing in the tree moves: no process can see another die, a run cannot
+    end before the test has looked at it."""
+    tree = process_tree(pid)
+    for p in tree:
+        os.kill(p, signal.SIGSTOP)
+    assert wait_until(lambda: all(_state(p) in ("T", "Z", "X", "gone") for p in tree), timeout), \
+        {p: _state(p) for p in tree}
+    return tree
+
+
+def thaw(tree: list[int]) -> None:
+    """SIGCONT every process `freeze` stopped (those gone are skipped)."""
+    for p in tree:
+        try:
+            os.kill(p, signal.SIGCONT)
+        except ProcessLookupError:
+            pass
+
+
+def kill_tree(pid: int) -> None:
+    """SIGKILL a process tree as a power cut would: all frozen first, so that no process sees
+    another die (a run whose supervisor dies closes its file `interrupted`, by design)."""
+    for p in freeze(pid):
+        os.kill(p, signal.SIGKILL)
+
+
 def wait_until(predicate, timeout: float, interval: float = 0.05) -> bool:
     t0 = time.monotonic()
     while time.monotonic() - t0 < timeout:

@@ -133,7 +133,7 @@ def test_a_hung_run_fails_alone(faulty_fmu, tmp_path):
 def test_a_signal_stops_a_batch_quickly_and_leaves_no_process(faulty_fmu, tmp_path, sig, reason):
     """Two runs going (one hung in an FMU, one healthy), one queued; then the signal."""
     paths = [write_scenario(tmp_path / "hung.yaml", faulty_fmu, "hang", fault_time=0.5, duration=60.0),
-             write_scenario(tmp_path / "busy.yaml", faulty_fmu, duration=3600.0),
+             write_scenario(tmp_path / "busy.yaml", faulty_fmu, duration=50000.0),  # minutes
              write_scenario(tmp_path / "queued.yaml", faulty_fmu)]
     pidfile, hang, marker = tmp_path / "pids", tmp_path / "hanging", f"icpwb-test-{uuid.uuid4().hex}"
     out = tmp_path / "out"

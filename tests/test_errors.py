@@ -92,9 +92,9 @@ def test_the_entry_point_exits_0_1_2(fmu_dir, tmp_path):
 
 
 def test_the_entry_point_exits_130_when_interrupted(fmu_dir, tmp_path):
-    from test_faults import wait_for_samples
+    from test_faults import PACED, wait_for_samples
 
-    path = write(PARKED, tmp_path / "long.yaml", duration=600.0)
+    path = write(PACED, tmp_path / "long.yaml", duration=600.0)  # cannot end before the signal
     proc = _icpwb(["run", path, "--out", tmp_path / "out"], tmp_path)
     wait_for_samples(tmp_path / "out" / "long" / "run.h5", 2000)
     proc.send_signal(signal.SIGINT)

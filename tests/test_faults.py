@@ -16,6 +16,7 @@ import pytest
 
 from icpwb.cosim.results.recorder import open_run, run_info, run_status
 from icpwb.cosim.run.runner import RunFailed, run_scenario
+from fault_fmus import kill_tree, process_tree
 from wbtest_scenarios import PARKED, scenario, write
 
 TESTS = Path(__file__).parent
@@ -106,35 +107,6 @@ def test_ctrl_c_and_sigterm(fmu_dir, tmp_path, sig, status, code):
         assert run_info(f)["status"] == status
         n = f["traces/time"].shape[0]
         assert n > 3000 and np.all(np.diff(f["traces/time"][:]) > 0)
-
-
-def process_tree(pid: int) -> list[int]:
-    """`pid` and every process below it (from /proc): the CLI, the forkserver, the run."""
-    parents: dict[int, list[int]] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except (OSError, ValueError):
-            continue  # not a process, or gone
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        parents.setdefault(ppid, []).append(int(entry.name))
-    tree, todo = [], [pid]
-    while todo:
-        tree.append(todo.pop())
-        todo += parents.get(tree[-1], [])
-    return tree
-
-
-def kill_tree(pid: int) -> None:
-    """SIGKILL a process tree as a power cut would: all frozen first, so that no process sees
-    another die (a run whose supervisor dies closes its file `interrupted`, by design)."""
-    tree = process_tree(pid)
-    for p in tree:
-        os.kill(p, signal.SIGSTOP)
-    for p in tree:
-        os.kill(p, signal.SIGKILL)
 
 
 def test_sigkill_loses_at_most_the_last_second(fmu_dir, tmp_path):

@@ -18,6 +18,8 @@ import pytest
 from icpwb.cosim.results import recorder
 from icpwb.cosim.results.recorder import open_run, run_info, run_status
 from icpwb.cosim.run.runner import run_scenario
+from fault_fmus import freeze, thaw
+from test_faults import wait_for_samples
 from wbtest_scenarios import PARKED, scenario, write
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -61,9 +63,15 @@ def test_readers_held_across_the_end_of_a_run(fmu_dir, tmp_path):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     readers = [subprocess.Popen([sys.executable, "-c", READER, str(h5)], env=ENV, text=True,
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE) for _ in range(2)]
+    frozen: list[int] = []
     try:
+        # The run frozen once it has the samples the readers wait for: it cannot end before
+        # both hold the file, however long their interpreters take to start.
+        wait_for_samples(h5, 2000, timeout=120)
+        frozen = freeze(run.pid)
         for r in readers:  # both hold the file before the run ends
             assert r.stdout.readline().strip() == "running"
+        thaw(frozen)
         out, err = run.communicate(timeout=120)
         assert run.returncode == 0, err
         summary = json.loads((h5.parent / "summary.json").read_text())
@@ -80,6 +88,7 @@ def test_readers_held_across_the_end_of_a_run(fmu_dir, tmp_path):
                             "beats": n_beats, "samples": n_samples}
             assert r.returncode == 0
     finally:
+        thaw(frozen)
         for p in [run, *readers]:
             if p.poll() is None:
                 p.kill()

@@ -25,6 +25,8 @@ from icpwb.cosim.results.recorder import run_info
 from icpwb.cosim.results.watch import Frame, read_frame, title_of, watch
 from icpwb.cosim.run.runner import RunFailed, run_scenario, with_overrides
 from icpwb.cosim.step.pacing import LateTick, Pacer
+from fault_fmus import freeze, thaw
+from test_faults import wait_for_samples
 from wbtest_controllers import Hold
 from wbtest_scenarios import THREE_FMU, scenario, write
 
@@ -138,8 +140,10 @@ def test_ticks_over_the_lateness_limit_fail_the_run_and_keep_the_file(fmu_dir, t
     assert s["error"].startswith("real-time pacing: the tick at t=")
     assert s["error"].endswith("ms after its deadline, over plant.max_lateness_ms 20 ms")
     late = s["controller"]["lateness_us"]
-    # each tick is >= 5 ms later than the one before: the limit falls within 10 ticks
-    assert late["max"] > 20_000 and 3 <= late["n"] <= 10
+    # each tick starts >= 15 ms after the one before, 10 ms after its deadline: >= 5 ms
+    # later, so tick k is >= 5k ms late and the limit falls at tick 5 at the latest (a
+    # loaded machine reaches it sooner)
+    assert late["max"] > 20_000 and 2 <= late["n"] <= 6
     assert late["overruns"] == late["n"] - 1  # every tick after the first arrives late
     saved = json.loads((tmp_path / "late" / "summary.json").read_text())
     assert saved["error"] == s["error"]
@@ -147,8 +151,9 @@ def test_ticks_over_the_lateness_limit_fail_the_run_and_keep_the_file(fmu_dir, t
         info = run_info(f)
         assert info["status"] == "failed" and info["error"] == s["error"]
         assert len(f["traces/time"]) >= 10 * (late["n"] - 1)  # the steps before the late tick
-        assert len(f["pacing/lateness_us"]) == late["n"]
-        assert f["pacing/lateness_us"][-1] > 20_000
+        lat = f["pacing/lateness_us"][:]
+    assert lat.size == late["n"] and lat[0] == 0.0 and np.all(np.diff(lat) >= 5_000)
+    assert np.all(lat[:-1] <= 20_000) and lat[-1] > 20_000  # failed at the first tick over it
     frame = _watch_once(Path(s["run_file"]), tmp_path / "late.png")
     assert frame.status == "failed" and s["error"] in title_of(frame)
 
@@ -196,26 +201,30 @@ def test_watch_follows_a_file_a_child_process_is_writing(fmu_dir, tmp_path):
                               "--out", str(tmp_path / "runs")], stdout=subprocess.DEVNULL,
                              stderr=subprocess.PIPE, text=True, env=_env())
     h5 = tmp_path / "runs" / "live" / "run.h5"
+    frozen: list[int] = []
     try:
-        until = time.monotonic() + 240
-        frame = None
-        while time.monotonic() < until and child.poll() is None:
-            if h5.exists():
-                frame = _watch_once(h5, tmp_path / "live.png")
-                if frame.t_end > 0:
-                    break
-            time.sleep(0.2)
-        assert frame is not None and frame.status == "running", child.stderr.read() if child.poll() else ""
+        wait_for_samples(h5, 1, timeout=240)
+        # Frozen while the snapshot is drawn (seconds on a loaded machine): the run cannot
+        # end before it is seen running, and thawed at the live loop's first refresh.
+        frozen = freeze(child.pid)
+        frame = _watch_once(h5, tmp_path / "live.png")
+        assert frame.status == "running", child.stderr.read() if child.poll() else ""
         assert 0 < frame.t_end < 5.0 and frame.icp is not None and frame.icp[1].size > 0
         # the live loop: one open SWMR handle, refreshed until the run ends
         lines: list[str] = []
-        last = watch(h5, tmp_path / "follow.png", window_s=None, refresh_s=0.5, say=lines.append)
+
+        def said(line: str) -> None:
+            lines.append(line)
+            thaw(frozen)
+
+        last = watch(h5, tmp_path / "follow.png", window_s=None, refresh_s=0.5, say=said)
         assert last.status == "complete" and last.t_end == pytest.approx(5.0)
         reached = [float(re.search(r"at t = ([\d.]+) s", ln).group(1)) for ln in lines]
         assert len(reached) >= 2 and reached == sorted(reached) and reached[0] < 5.0 == reached[-1]
         assert lines[-1].startswith("live: complete at t = 5.00 s")
         assert child.wait(timeout=240) == 0, child.stderr.read()
     finally:
+        thaw(frozen)
         if child.poll() is None:
             child.kill()
             child.wait()

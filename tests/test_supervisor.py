@@ -153,17 +153,18 @@ def test_a_crashing_fmu_fails_the_run_and_keeps_the_flushed_data(faulty_fmu, tmp
 
 
 def test_the_watchdog_ends_an_fmu_that_never_returns(faulty_fmu, tmp_path, start_method):
-    pidfile = tmp_path / "pids"
+    pidfile, spinning = tmp_path / "pids", tmp_path / "spinning"
     loaded = load("spin", faulty_fmu, tmp_path, "spin", fault_time=1.2, duration=5.0)
-    t0 = time.monotonic()
     with pytest.raises(RunFailed) as info:
         run_supervised(loaded, tmp_path, watchdog_s=2.0,
-                       env={"FAULTY_FMU_PIDFILE": str(pidfile)})
-    elapsed = time.monotonic() - t0
+                       env={"FAULTY_FMU_PIDFILE": str(pidfile), "FAULTY_FMU_HANGFILE": str(spinning)})
+    # from the spin's start (the file it creates; the process start-up, seconds on a
+    # loaded machine, not counted) to the record written
+    elapsed = time.time() - spinning.stat().st_mtime
     try:
         error = "watchdog: Crashy (doStep) did not return within 2 s at t=1.20 s"
         assert str(info.value) == f"spin: failed: {error}"
-        assert 2.0 < elapsed < 15.0
+        assert 2.0 < elapsed < 10.0
         summary = strict_json(tmp_path / "spin" / "summary.json")
         assert summary["status"] == "failed" and summary["error"] == error
         assert summary["supervisor"]["ended_by"] == "watchdog"
@@ -260,7 +261,8 @@ def test_sigterm_ends_a_hung_supervised_run_within_the_grace_period(faulty_fmu, 
                                          (signal.SIGTERM, "terminated by SIGTERM")])
 def test_a_forwarded_signal_stops_a_healthy_run_cleanly(faulty_fmu, tmp_path, sig, reason):
     """The child gets the signal and records 'interrupted' itself, file closed properly."""
-    path = write_scenario(tmp_path / "long.yaml", faulty_fmu, duration=3600.0)
+    # minutes of wall time: the signal arrives while it steps, however fast the machine
+    path = write_scenario(tmp_path / "long.yaml", faulty_fmu, duration=50000.0)
     proc = start(["-c", SUPERVISED, str(path), str(tmp_path / "out"), "5"], tmp_path)
     h5 = tmp_path / "out" / "long" / "run.h5"
     try:
