@@ -26,6 +26,7 @@ import json
 import mmap
 import os
 import pickle
+import select
 import signal
 import socket
 import subprocess
@@ -377,12 +378,25 @@ ORPHAN_GRACE_S = 2.0  # a run whose supervisor died stops cleanly within this, o
 _PARENT: int | None = None  # in a child: the process that started it
 
 
+_ORPHANED = False  # in a child: its supervisor's end of the link has closed
+
+
 def parent_gone() -> bool:
-    """In a supervised child: True once the process that started it has died."""
-    return _PARENT is not None and os.getppid() != _PARENT
+    """In a supervised child: True once the process that started it, or its supervisor
+    (the forkserver's parent), has died."""
+    return _PARENT is not None and (_ORPHANED or os.getppid() != _PARENT)
 
 
-def _detach(parent_pid: int) -> None:
+def _hung_up(fd: int) -> bool:
+    """True once the other end of the link socket `fd` is closed: the supervisor died. A
+    forked child's parent is the forkserver, which outlives the supervisor by its own
+    interpreter's teardown (seconds on a loaded machine): the link tells at once."""
+    poller = select.poll()
+    poller.register(fd, getattr(select, "POLLRDHUP", 0))  # POLLHUP is always reported
+    return any(ev & (select.POLLHUP | getattr(select, "POLLRDHUP", 0)) for _, ev in poller.poll(0))
+
+
+def _detach(parent_pid: int, link_fd: int) -> None:
     """Own session (a terminal's Ctrl-C reaches the parent only), and SIGTERM when the
     parent goes away (the one that started us, or the forkserver, which exits with it):
     the run stops at once and closes its file as a SIGTERM'd run does. A run that cannot
@@ -402,18 +416,20 @@ def _detach(parent_pid: int) -> None:
         os._exit(EXIT_INTERRUPTED)
     global _PARENT
     _PARENT = parent_pid
-    _orphan_watch(parent_pid)
+    _orphan_watch(parent_pid, link_fd)
 
 
-def _orphan_watch(parent_pid: int, grace_s: float = ORPHAN_GRACE_S) -> None:
-    """A daemon thread that ends this process grace_s after its parent is gone (the
-    SIGTERM of the parent's death asks the run to stop first; ctypes releases the GIL,
-    so this runs while an FMU call hangs)."""
+def _orphan_watch(parent_pid: int, link_fd: int, grace_s: float = ORPHAN_GRACE_S) -> None:
+    """A daemon thread that ends this process grace_s after its parent or its supervisor
+    is gone (the SIGTERM of the parent's death asks the run to stop first; ctypes
+    releases the GIL, so this runs while an FMU call hangs)."""
     def watch() -> None:
-        while os.getppid() == parent_pid:
+        global _ORPHANED
+        while os.getppid() == parent_pid and not _hung_up(link_fd):
             time.sleep(0.05)
-        if not sys.platform.startswith("linux"):  # no death signal there: ask as it would
-            os.kill(os.getpid(), signal.SIGTERM)
+        _ORPHANED = True
+        if os.getppid() == parent_pid or not sys.platform.startswith("linux"):
+            os.kill(os.getpid(), signal.SIGTERM)  # no death signal (yet): ask as it would
         time.sleep(grace_s)
         os._exit(EXIT_INTERRUPTED)
 
@@ -422,7 +438,7 @@ def _orphan_watch(parent_pid: int, grace_s: float = ORPHAN_GRACE_S) -> None:
 
 def _child(where: dict, link: Connection, heartbeat_fd: int, parent_pid: int) -> None:
     """The child process: one job, its outcome sent back, then os._exit."""
-    _detach(parent_pid)
+    _detach(parent_pid, link.fileno())
     os.set_inheritable(link.fileno(), False)  # not for the FMUs' own children
     hb = Heartbeat.attach(heartbeat_fd)
     sys.path[:] = where["sys_path"]
