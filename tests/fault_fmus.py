@@ -246,3 +246,39 @@ def kill_all(pids) -> None:
             os.kill(pid, signal.SIGKILL)
         except OSError:
             pass
+
+
+def lines_within(stream, timeout: float):
+    """The lines of a child's pipe, each awaited at most until `timeout` seconds from the
+    first call: a child that stalls without writing fails the test instead of hanging it
+    (a reader thread: a text pipe's buffer hides lines from select)."""
+    import queue
+    import threading
+
+    lines: queue.Queue = queue.Queue()
+
+    def pump() -> None:
+        for line in stream:
+            lines.put(line)
+        lines.put(None)
+
+    threading.Thread(target=pump, daemon=True).start()
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            line = lines.get(timeout=max(deadline - time.monotonic(), 0.0))
+        except queue.Empty:
+            raise AssertionError(f"no line from the child within {timeout:g} s") from None
+        if line is None:
+            return
+        yield line
+
+
+def first_line(stream, timeout: float) -> str:
+    """A child's first line on a pipe nothing has read yet, awaited at most `timeout` s
+    (the pipe stays usable, e.g. for communicate, afterwards)."""
+    import select
+
+    if not select.select([stream], [], [], timeout)[0]:
+        raise AssertionError(f"no line from the child within {timeout:g} s")
+    return stream.readline()

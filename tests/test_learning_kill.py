@@ -6,12 +6,12 @@ import re
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 
 from icpwb.cosim.results.recorder import open_run, run_info
 from icpwb.cosim.config.scenario import SCENARIO_DIR
+from fault_fmus import lines_within
 
 CHILD = """
 import sys
@@ -26,13 +26,12 @@ def test_sigkill_during_learning_keeps_the_finished_iterations(fmu_dir, tmp_path
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(SCENARIO_DIR / "modulation_90bpm.yaml"),
                              str(tmp_path)], stderr=subprocess.PIPE, text=True)
     printed = []
-    deadline = time.monotonic() + 240
     try:
-        for line in proc.stderr:
+        for line in lines_within(proc.stderr, 240):
             m = re.match(r"iteration +(\d+)/\d+: delay ([0-9.]+) s, magnitude ([0-9.]+) mm", line)
             if m:
                 printed.append((int(m.group(1)), float(m.group(2)), float(m.group(3))))
-            if len(printed) == 3 or time.monotonic() > deadline:
+            if len(printed) == 3:
                 break
         os.kill(proc.pid, signal.SIGKILL)
     finally:

@@ -18,7 +18,7 @@ import pytest
 from icpwb.cosim.results import recorder
 from icpwb.cosim.results.recorder import open_run, run_info, run_status
 from icpwb.cosim.run.runner import run_scenario
-from fault_fmus import freeze, thaw
+from fault_fmus import first_line, freeze, thaw
 from test_faults import wait_for_samples
 from wbtest_scenarios import PARKED, scenario, write
 
@@ -70,7 +70,7 @@ def test_readers_held_across_the_end_of_a_run(fmu_dir, tmp_path):
         wait_for_samples(h5, 2000, timeout=120)
         frozen = freeze(run.pid)
         for r in readers:  # both hold the file before the run ends
-            assert r.stdout.readline().strip() == "running"
+            assert first_line(r.stdout, 120).strip() == "running"
         thaw(frozen)
         out, err = run.communicate(timeout=120)
         assert run.returncode == 0, err
@@ -110,7 +110,7 @@ def test_recorder_close_with_readers_holding_the_file(tmp_path):
                                 stdin=subprocess.PIPE, stdout=subprocess.PIPE) for _ in range(3)]
     try:
         for r in readers:
-            assert r.stdout.readline().strip() == "running"
+            assert first_line(r.stdout, 120).strip() == "running"
         beats.extend(np.column_stack([np.arange(7.0), np.full(7, 15.0), np.ones(7)]))
         rec.close("complete", None, {"wall_time_s": 2.5})
         assert rec.partial_error is None and not rec.broken
@@ -145,7 +145,7 @@ def killed_copy(src: Path, dst: Path) -> Path:
          "f['status'][0] = b'running'; f.flush(); print('ready', flush=True); time.sleep(60)\n",
          str(dst)], stdout=subprocess.PIPE, text=True)
     try:
-        assert writer.stdout.readline().strip() == "ready"
+        assert first_line(writer.stdout, 120).strip() == "ready"
     finally:
         os.kill(writer.pid, signal.SIGKILL)
         writer.wait()
