@@ -379,7 +379,7 @@ class OffsetFreeStrategy(_DeviationMPC):
             # off the reference, it is dropped and the MPC goes on without it.
             self.memory.clear(discard_current=True)
             self.guard_trips += 1
-        r = ref.preview_less(phase, self.y_op)
+        r = self.preview(ref, phase)
         obs, mpc = self.obs, self.mpc
         remember = self.periodic and phase >= 0
         # An input disturbance goes straight into the QP's [x0; d] (`solve_xd`).

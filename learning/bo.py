@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.linalg import lapack, solve_triangular
-from scipy.spatial.distance import cdist, pdist, squareform
+from scipy.spatial.distance import cdist
 
 from .io import Posterior
 
@@ -124,17 +124,10 @@ def _cho_solve(L: np.ndarray, B: np.ndarray) -> np.ndarray:
 
 
 def _rbf(Xs: np.ndarray) -> np.ndarray:
-    """exp(-d^2/2) between the rows of Xs (inputs already divided by the length scales),
-    as scikit-learn's RBF computes it (pdist, then a unit diagonal)."""
-    K = squareform(np.exp(-0.5 * pdist(Xs, metric="sqeuclidean")))
-    np.fill_diagonal(K, 1)
-    return K
-
-
-def _rbf_full(Xs: np.ndarray) -> np.ndarray:
-    """`_rbf` without scipy's argument checks (most of its cost at these sizes): the
-    squared distances summed over the dimensions in order, as pdist's sqeuclidean sums
-    them, the same bits (tests/test_bo.py compares the two)."""
+    """exp(-d^2/2) between the rows of Xs (inputs already divided by the length scales)
+    with a unit diagonal, as scikit-learn's RBF computes it, to the bit: the squared
+    distances summed over the dimensions in order, as scipy's pdist sums them, without
+    its argument checks (most of its cost at these sizes; tests/test_bo_speed_paths.py)."""
     diff = Xs[:, np.newaxis, :] - Xs[np.newaxis, :, :]
     diff *= diff
     d2 = diff[..., 0].copy()
@@ -162,7 +155,7 @@ class _Likelihood:
     def __call__(self, theta: np.ndarray) -> tuple[float, np.ndarray]:
         n, eye = self.n, self.eye
         c, ls, noise = np.exp(theta[0]), np.exp(theta[1:-1]), np.exp(theta[-1])
-        R = _rbf_full(self.X / ls)
+        R = _rbf(self.X / ls)
         d = len(ls)
         # K's gradient, laid out as np.dstack lays it out: (n, n, d + 2), C order
         K_gradient = np.empty((n, n, d + 2))

@@ -138,19 +138,29 @@ def start(args: list[str], cwd: Path, **env) -> subprocess.Popen:
 
 
 # ------------------------------------------------------------------ process checks
+def proc_stat(pid: int | str) -> dict | None:
+    """What /proc/<pid>/stat and cmdline say of a process (state, ppid, pgrp, sid, comm,
+    cmd); None once it is gone (no psutil needed)."""
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return None
+    fields = stat.rsplit(")", 1)[1].split()
+    return {"pid": int(pid), "state": fields[0], "ppid": int(fields[1]), "pgrp": int(fields[2]),
+            "sid": int(fields[3]), "comm": stat[stat.index("(") + 1:stat.rindex(")")], "cmd": cmd}
+
+
 def alive(pid: int) -> bool:
-    """True if a process with this id exists and is not a zombie (no psutil needed)."""
+    """True if a process with this id exists and is not a zombie."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+    p = proc_stat(pid)
+    return p is not None and p["state"] != "Z"
 
 
 def pids_in(pidfile: Path) -> list[int]:
@@ -179,14 +189,9 @@ def process_tree(pid: int) -> list[int]:
     forkserver and the run."""
     parents: dict[int, list[int]] = {}
     for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            stat = (entry / "stat").read_text()
-        except (OSError, ValueError):
-            continue  # not a process, or gone
-        ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        parents.setdefault(ppid, []).append(int(entry.name))
+        p = proc_stat(entry.name) if entry.name.isdigit() else None
+        if p is not None:  # a process, not gone
+            parents.setdefault(p["ppid"], []).append(p["pid"])
     tree, todo = [], [pid]
     while todo:
         tree.append(todo.pop(0))
@@ -195,10 +200,8 @@ def process_tree(pid: int) -> list[int]:
 
 
 def _state(pid: int) -> str:
-    try:
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return "gone"
+    p = proc_stat(pid)
+    return "gone" if p is None else p["state"]
 
 
 def freeze(pid: int, timeout: float = 30.0) -> list[int]:

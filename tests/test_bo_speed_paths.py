@@ -15,7 +15,9 @@ import numpy as np
 import pytest
 
 from icpwb.cosim.results.recorder import Recorder, open_run
-from icpwb.learning.bo import FastGP, SkoptUCBOptimizer, UCBOptimizer, _rbf, _rbf_full, make_gp
+from scipy.spatial.distance import pdist, squareform
+
+from icpwb.learning.bo import FastGP, SkoptUCBOptimizer, UCBOptimizer, _rbf, make_gp
 
 BOUNDS = [(0.0, 0.2), (0.2, 1.25)]
 
@@ -139,7 +141,7 @@ def test_whole_chunk_blocks_and_a_partial_flush_in_between(tmp_path):
 
 
 def test_the_rbf_without_scipys_checks_is_pdists_to_the_bit():
-    """`_rbf_full` (the likelihood's kernel) against `_rbf` (pdist and squareform), on
+    """`_rbf` against scikit-learn's way (pdist and squareform, then a unit diagonal), on
     random inputs of 1 to 6 dimensions and 2 to 24 points, some on a coarse grid (ties)."""
     rng = np.random.default_rng(5)
     for trial in range(400):
@@ -147,4 +149,6 @@ def test_the_rbf_without_scipys_checks_is_pdists_to_the_bit():
         X = rng.random((n, d)) / np.exp(rng.uniform(np.log(0.05), np.log(5.0), d))
         if trial % 3 == 0:
             X = np.round(X, 1)
-        assert _rbf_full(X).tobytes() == _rbf(X).tobytes(), (n, d)
+        ref = squareform(np.exp(-0.5 * pdist(X, metric="sqeuclidean")))
+        np.fill_diagonal(ref, 1)
+        assert _rbf(X).tobytes() == ref.tobytes(), (n, d)

@@ -19,23 +19,12 @@ from pathlib import Path
 import pytest
 
 from icpwb.cosim.results.recorder import open_run, run_status
-from fault_fmus import kill_all, processes_with_env, wait_until
+from fault_fmus import kill_all, proc_stat, processes_with_env, wait_until
 from test_faults import PACED
 from wbtest_scenarios import write
 
 TESTS = Path(__file__).parent
 SHORT = PACED.replace("pace_s: 0.05", "pace_s: 0.0")  # ends by itself within seconds
-
-
-def _stat(pid: str) -> dict | None:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
-    except OSError:
-        return None
-    fields = stat.rsplit(")", 1)[1].split()
-    return {"pid": int(pid), "state": fields[0], "ppid": int(fields[1]), "pgrp": int(fields[2]),
-            "sid": int(fields[3]), "comm": stat[stat.index("(") + 1:stat.rindex(")")], "cmd": cmd}
 
 
 def session_left(leader: int) -> list[str]:
@@ -44,7 +33,7 @@ def session_left(leader: int) -> list[str]:
     left = []
     for entry in Path("/proc").iterdir():
         if entry.name.isdigit() and int(entry.name) != leader:
-            p = _stat(entry.name)
+            p = proc_stat(entry.name)
             if p is not None and leader in (p["sid"], p["pgrp"]):
                 left.append(f"{p['pid']} {p['state']} ppid={p['ppid']} {p['comm']} {p['cmd'][:100]}")
     return left

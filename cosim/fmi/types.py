@@ -443,8 +443,7 @@ class TypedPort:
 
     def inexact(self, j: int):
         """The error of output j holding an integer beyond 2**53 that must be read as a float64."""
-        use = self.uses[j] if j < len(self.uses) else None
-        read = f"{use} reads it as a float64" if use else "it is read as a float64"
+        read = f"{self.uses[j]} reads it as a float64" if self.uses[j] else "it is read as a float64"
         return self.fmu.step_error(f"{self.names[j]} = {int(self.typed[j])} is beyond 2**53: {read}, "
                                    f"which cannot hold it exactly", None)
 

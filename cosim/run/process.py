@@ -473,8 +473,6 @@ def _forked_entry(link: int, heartbeat: int) -> None:
 ORPHAN_GRACE_S = 2.0  # a run whose supervisor died stops cleanly within this, or is ended
 _PARENT: int | None = None  # in a child: the process that started it
 _SUPERVISOR: int | None = None  # in a child: the process that watches it (the same, or not)
-
-
 _ORPHANED = False  # in a child: its supervisor's end of the link has closed
 
 
