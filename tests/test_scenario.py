@@ -208,3 +208,25 @@ def test_fuzz_values_of_a_plugin_scenario(path, new):
         node = node[k]
     node[path[-1]] = new
     _accept_or_refuse(parse_scenario, data, "fuzz.yaml")
+
+
+def test_a_shipped_scenario_by_name_from_any_folder(tmp_path, monkeypatch):
+    """A relative path that names no file here names a shipped scenario, as the docs write
+    it or without folder and suffix; a file of that name here wins; a misspelt name is
+    refused in one line with the closest shipped one."""
+    from icpwb.cosim.config.scenario import SCENARIO_DIR, load_scenario
+
+    monkeypatch.chdir(tmp_path)
+    for name in ("tracking_pid", "tracking_pid.yaml", "scenarios/tracking_pid.yaml"):
+        loaded = load_scenario(name)
+        assert loaded.scenario.name == "tracking_pid" and loaded.base_dir == SCENARIO_DIR
+    assert load_scenario("bench/tracking_pid").base_dir == SCENARIO_DIR / "bench"
+    (tmp_path / "tracking_pid.yaml").write_text((SCENARIO_DIR / "plant_only.yaml").read_text())
+    assert load_scenario("tracking_pid.yaml").scenario.name == "plant_only"
+    with pytest.raises(ScenarioError) as info:
+        load_scenario("traking_pid")
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("traking_pid: cannot read the scenario")
+    assert "(did you mean 'tracking_pid'?)" in msg
+    with pytest.raises(ScenarioError, match="cannot read the scenario"):
+        load_scenario(tmp_path / "absent.yaml")  # absolute: no shipped fallback

@@ -23,6 +23,7 @@ from pydantic import (AfterValidator, ConfigDict, Discriminator, Field, StrictBo
                       StrictInt, StrictStr, ValidationError, field_validator, model_validator)
 
 from icpwb.cosim import plugins
+from icpwb.errors import did_you_mean
 from .names import BUILTIN, ScenarioError, split_channel  # noqa: F401 (re-exported)
 from icpwb.cosim.plugins import LimitView, PluginError, Roles, RunContext
 from .signals import Signal
@@ -600,14 +601,35 @@ def load_scenario_text(text: str, source: str = "scenario", base_dir: Path | Non
 
 
 def load_scenario(path: Path | str) -> "Loaded":
+    """The scenario in file `path`; a relative path that names no file here may name a
+    shipped scenario (`tracking_pid`, `bench/tracking_pid.yaml`), so they run from any
+    folder, installed or in a checkout."""
     path = Path(path)
     try:
         text = path.read_text()
+    except FileNotFoundError as exc:
+        shipped = None if path.is_absolute() else shipped_scenario(path)
+        if shipped is None:
+            names = [p.relative_to(SCENARIO_DIR).with_suffix("").as_posix()
+                     for p in sorted(SCENARIO_DIR.rglob("*.yaml"))]
+            raise ScenarioError(f"{path}: cannot read the scenario ({exc.strerror}; nor is it a "
+                                f"shipped scenario){did_you_mean(path.with_suffix('').as_posix(), names)}") from None
+        path, text = shipped, shipped.read_text()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read the scenario ({exc.strerror})") from None
     except UnicodeDecodeError:
         raise ScenarioError(f"{path}: the scenario is not UTF-8 text") from None
     return load_scenario_text(text, path.name, path.parent.resolve())
+
+
+def shipped_scenario(name: Path) -> Path | None:
+    """The shipped scenario file that relative `name` (with or without .yaml, with or
+    without a leading `scenarios/`, as the docs write it) names, if any."""
+    names = [name] + ([Path(*name.parts[1:])] if len(name.parts) > 1 and name.parts[0] == "scenarios" else [])
+    for candidate in [c for n in names for c in (SCENARIO_DIR / n, SCENARIO_DIR / f"{n}.yaml")]:
+        if candidate.suffix == ".yaml" and candidate.is_file():
+            return candidate
+    return None
 
 
 class Loaded:
